@@ -119,7 +119,7 @@ def attitude_sequence(kind, n, rng=None, tilt_deg=30.0):
         tilt = rng.uniform(-tilt_deg, tilt_deg, (n, 2))
         return Rotation.from_euler("ZYX", np.column_stack([heading, tilt]), degrees=True).as_matrix()
     if kind == "planar":
-        return Rotation.from_euler("Z", heading, degrees=True).as_matrix()
+        return Rotation.from_euler("Z", heading[:, None], degrees=True).as_matrix()
     if kind == "survey":
         return np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
     raise InputError(f"unknown attitude sequence {kind!r} (one of {', '.join(ATTITUDES)})")
