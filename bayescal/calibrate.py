@@ -1,0 +1,195 @@
+"""Calibration of a whole array: the seed paper's two stages, and the entry point.
+
+:func:`calibrate_ls` is the seed paper's method (per-sensor ellipsoid fit, then
+misalignment onto the reference by orthogonal Procrustes). :func:`calibrate`
+runs it, and for ``method="bayes"`` uses it to seed the joint posterior of
+:mod:`bayescal.bayes`. Both return a :class:`~bayescal.calibfile.Calibration`
+with residuals, coverage diagnostics and warnings.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .calibfile import Calibration
+from .coverage import coverage_report, unit
+from .ellipsoid import fit_ellipsoid
+from .errors import InputError
+from .misalignment import procrustes_rotation
+from .tensor import tensor_operator, tensor_rms
+
+__all__ = ["LSResult", "calibrate", "calibrate_ls", "field_for", "residuals"]
+
+
+@dataclass
+class LSResult:
+    """Point estimates of the two-stage method, arrays over sensors."""
+
+    offsets: np.ndarray   # (S, 3)
+    uppers: np.ndarray    # (S, 3, 3)
+    matrices: np.ndarray  # (S, 3, 3)
+    noise: np.ndarray     # (S,)
+
+
+def field_for(recording, array):
+    """The total field per epoch: ``F_ref`` when recorded, else the site value.
+
+    Returns
+    -------
+    F : ndarray (N,)
+    source : str
+        ``"F_ref"``, ``"value"`` or ``"IGRF"``.
+    """
+    if recording.f_ref is not None:
+        return np.asarray(recording.f_ref, float), "F_ref"
+    src = "value" if array.field.total_nT is not None else "IGRF"
+    return np.full(recording.n, array.field.total()), src
+
+
+def calibrate_ls(readings, F, ref_index=0, names=None, loss="linear"):
+    """The seed paper's two-stage least-squares calibration.
+
+    Parameters
+    ----------
+    readings : ndarray (N, S, 3)
+        Raw readings, nT.
+    F : ndarray (N,) or float
+        Total field per epoch.
+    ref_index : int
+        The reference sensor (its frame is the output frame).
+    names : list of str, optional
+        For messages.
+    loss : str
+        ``"linear"`` or a robust loss of scipy's least_squares (``"soft_l1"``).
+
+    Returns
+    -------
+    LSResult
+    """
+    x = np.asarray(readings, float)
+    S = x.shape[1]
+    names = names or [f"sensor {i + 1}" for i in range(S)]
+    F = np.broadcast_to(np.asarray(F, float), (x.shape[0],))
+    fits = []
+    for i in range(S):
+        f0 = fit_ellipsoid(x[:, i], F, where=names[i])
+        if loss != "linear":
+            f0 = fit_ellipsoid(x[:, i], F, where=names[i], loss=loss,
+                               f_scale=3.0 * max(f0.noise, 1e-6 * float(np.mean(F))))
+        fits.append(f0)
+    offsets = np.array([f.offset for f in fits])
+    uppers = np.array([f.upper for f in fits])
+    b = np.einsum("sij,nsj->nsi", uppers, x - offsets[None])
+    matrices = uppers.copy()
+    for i in range(S):
+        if i != ref_index:
+            matrices[i] = procrustes_rotation(b[:, i], b[:, ref_index]) @ uppers[i]
+    return LSResult(offsets, uppers, matrices, np.array([f.noise for f in fits]))
+
+
+def residuals(readings, offsets, matrices, F, positions=None, tensor_op=None):
+    """Total-field and uniform-field tensor residuals, raw and calibrated.
+
+    Returns
+    -------
+    dict
+        ``tmi_rms_nT`` {``raw``, ``calibrated``} per sensor index and, when the
+        geometry allows it, ``tensor_rms_nT_per_m`` {``raw``, ``calibrated``}.
+    """
+    x = np.asarray(readings, float)
+    F = np.broadcast_to(np.asarray(F, float), (x.shape[0],))
+    b = np.einsum("sij,nsj->nsi", matrices, x - offsets[None])
+    raw = np.sqrt(np.mean((np.linalg.norm(x, axis=2) - F[:, None]) ** 2, axis=0))
+    cal = np.sqrt(np.mean((np.linalg.norm(b, axis=2) - F[:, None]) ** 2, axis=0))
+    out = {"tmi_rms_nT": {"raw": raw, "calibrated": cal}}
+    if tensor_op is not None:
+        out["tensor_rms_nT_per_m"] = {"raw": tensor_rms(tensor_op(x)),
+                                      "calibrated": tensor_rms(tensor_op(b))}
+    return out
+
+
+def _maybe_tensor_op(positions):
+    try:
+        return tensor_operator(positions)
+    except InputError:
+        return None
+
+
+def coverage_warnings(readings, offsets, uppers, names):
+    """Per-sensor coverage diagnostics and the warnings they call for."""
+    reports, warns = {}, []
+    for i, s in enumerate(names):
+        u = unit(np.einsum("ij,nj->ni", uppers[i], readings[:, i] - offsets[i]))
+        rep = coverage_report(u)
+        reports[s] = rep
+        if not rep["adequate"]:
+            warns.append(
+                f"coverage: sensor {s} saw {100 * rep['fraction']:.0f} % of the sphere of field "
+                f"directions; poorly determined: {', '.join(rep['poorly_determined'])}"
+                + (f"; missing directions: {' '.join(rep['missing_directions'][:6])}"
+                   if rep["missing_directions"] else "")
+            )
+    return reports, warns
+
+
+def calibrate(recording, array, method="bayes", seed=0, progress=False, **bayes_options):
+    """Calibrate an array from a recording.
+
+    Parameters
+    ----------
+    recording : Recording
+    array : ArrayConfig
+    method : {"bayes", "ls"}
+    seed : int
+        Seed of the sampler (``bayes``).
+    progress : bool
+        Show a progress bar while sampling.
+    **bayes_options
+        Passed to :func:`bayescal.bayes.sample_posterior`.
+
+    Returns
+    -------
+    calibration : Calibration
+    posterior : xarray.DataTree or None
+        The ArviZ posterior (``bayes`` only).
+    """
+    if method not in ("bayes", "ls"):
+        raise InputError(f"unknown method {method!r} (bayes or ls)")
+    t0 = time.perf_counter()
+    names = array.names
+    x = recording.stacked(names)
+    F, fsrc = field_for(recording, array)
+    ref = array.ref_index
+    ls = calibrate_ls(x, F, ref, names)
+    cov, warns = coverage_warnings(x, ls.offsets, ls.uppers, names)
+    op = _maybe_tensor_op(array.positions)
+    posterior = None
+    if method == "ls":
+        cal = Calibration.from_point(array.name, array.reference, names, array.positions,
+                                     ls.offsets, ls.matrices, float(np.mean(F)), noise=ls.noise)
+        diag = {"method": "ls", "converged": True}
+    else:
+        from .bayes import sample_posterior
+
+        cal, posterior, diag, bwarns = sample_posterior(
+            x, F, array, ls, f_source=fsrc, seed=seed, progress=progress, **bayes_options)
+        warns += bwarns
+    res = residuals(x, cal.offsets, cal.matrices, F, tensor_op=op)
+    cal.residuals = {"tmi_rms_nT": {k: dict(zip(names, map(float, v), strict=True))
+                                    for k, v in res["tmi_rms_nT"].items()}}
+    if op is not None:
+        cal.residuals["tensor_rms_nT_per_m"] = res["tensor_rms_nT_per_m"]
+        sd = op.noise_sd(cal.noise)
+        cal.residuals["tensor_noise_floor_nT_per_m"] = float(np.sqrt(np.mean(sd**2)))
+        cal.residuals["tensor_method"] = op.method
+    diag.update({"seconds": round(time.perf_counter() - t0, 3), "epochs": int(recording.n),
+                 "field_source": fsrc, "coverage": cov})
+    if recording.skipped:
+        diag["skipped_rows"] = len(recording.skipped)
+        warns.append(f"input: {len(recording.skipped)} bad rows skipped")
+    cal.diagnostics = {**diag, **{k: v for k, v in cal.diagnostics.items() if k not in diag}}
+    cal.warnings = warns
+    return cal, posterior
