@@ -1,0 +1,242 @@
+"""The Bayesian calibration: seed, robust weights, sampling, and what is reported.
+
+:func:`sample_posterior` takes the least-squares seed, builds the joint array
+model of :mod:`bayescal.model`, finds its maximum and Laplace covariance,
+samples it with emcee (:mod:`bayescal.sampler`) and returns a
+:class:`~bayescal.calibfile.Calibration` whose every quantity has mean, sd and
+90 % HDI, together with the ArviZ posterior (all draws, derived quantities
+included).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import stats
+
+from .calibfile import Calibration, derived_quantities
+from .calibrate import calibrate_ls
+from .marginal import MarginalModel
+from .model import ArrayModel
+from .priors import priors_for
+from .sampler import laplace, run_until_converged
+from .tensor import TENSOR_COLUMNS, tensor_operator
+
+__all__ = ["robust_weights", "sample_posterior"]
+
+NU = 4.0            # Student-t degrees of freedom of the robust weights
+OUTLIER_P = 1e-4    # an epoch is an outlier when its residual is this improbable
+
+
+def robust_weights(e2, dof, nu=NU, p=OUTLIER_P):
+    """Student-t weights ``(nu + dof) / (nu + e2)`` for epochs beyond the chi2 quantile.
+
+    Epochs whose standardised squared residual ``e2`` is below the ``1 - p``
+    quantile of chi2(``dof``) keep weight 1, so clean data are left untouched.
+    """
+    thr = stats.chi2.ppf(1.0 - p, dof)
+    return np.where(e2 > thr, np.minimum(1.0, (nu + dof) / (nu + e2)), 1.0)
+
+
+def _rough_scale(model, noise):
+    """Rough posterior sd of each parameter, to set the optimiser's units."""
+    L, N, F0 = model.layout, model.N, model.F0
+    sc = np.zeros(L.ndim)
+    for i in range(model.S):
+        s = noise[i]
+        sc[L.offset[i]] = 3.0 * s * np.sqrt(3.0 / N)
+        sc[L.matrix[i]] = 3.0 * s / F0 * np.sqrt(5.0 / N)
+        sc[L.lognoise[i]] = 1.0 / np.sqrt(2.0 * N)
+    if L.free_field:
+        sc[L.field] = min(model.field_prior[1], 3 * float(np.mean(noise)) / np.sqrt(N) * 10)
+    return sc
+
+
+def _phi_scale(mm, sig):
+    """Rough posterior sd of log noise sds and F."""
+    sc = np.full(mm.ndim, 1.0 / np.sqrt(3.0 * mm.N))
+    if mm.free_field:
+        sc[-1] = min(mm.base.field_prior[1], float(np.mean(sig)) * 10)
+    return sc
+
+
+def _per_draw_residuals(model, x, F, off, M, sig, positions, mask):
+    """Calibrated total-field RMS per sensor, tensor RMS and its noise floor, per draw.
+
+    Computed on a fixed subsample of the calibration recording's epochs (at most
+    2000) so the cost does not grow with the recording.
+    """
+    idx = np.flatnonzero(mask)
+    if len(idx) > 2000:
+        idx = idx[np.linspace(0, len(idx) - 1, 2000).astype(int)]
+    xs, Fs = x[idx], F[idx]
+    D = off.shape[0]
+    tmi = np.empty((D, model.S))
+    trms = np.full(D, np.nan)
+    floor = np.full(D, np.nan)
+    try:
+        op = tensor_operator(positions)
+    except Exception:
+        op = None
+    for d in range(D):
+        b = np.einsum("sab,nsb->nsa", M[d], xs - off[d][None])
+        tmi[d] = np.sqrt(np.mean((np.linalg.norm(b, axis=2) - Fs[:, None]) ** 2, axis=0))
+        if op is not None:
+            g5 = b.reshape(len(b), -1) @ op.matrix.T
+            g6 = np.column_stack([g5, -(g5[:, 0] + g5[:, 3])])
+            trms[d] = np.sqrt(np.mean(g6**2))
+            floor[d] = np.sqrt(np.mean(op.noise_sd(sig[d]) ** 2))
+    return tmi, trms, floor
+
+
+def _hdi(a, prob=0.9):
+    """Highest-density interval over the first axis (draws) via ArviZ."""
+    import arviz as az
+
+    return np.asarray(az.hdi(np.moveaxis(np.asarray(a, float), 0, -1), prob=prob))
+
+
+def _summary(draws):
+    """mean, sd and hdi90 of draws (D, ...)."""
+    return {"mean": draws.mean(axis=0), "sd": draws.std(axis=0, ddof=1), "hdi90": _hdi(draws)}
+
+
+def _posterior_tree(chains, names, ref, q, lp, attrs):
+    import arviz as az
+
+    C, Dr = chains
+    resh = {k: v.reshape((C, Dr) + v.shape[1:]) for k, v in q.items()}
+    dims = {"offset_nT": ["sensor", "axis"], "matrix": ["sensor", "row", "col"],
+            "noise_nT": ["sensor"], "field_total_nT": [], "scale": ["sensor", "axis"],
+            "nonorthogonality_deg": ["sensor", "angle"], "misalignment_deg": ["sensor", "axis"],
+            "tmi_rms_nT": ["sensor"], "tensor_rms_nT_per_m": [],
+            "tensor_noise_floor_nT_per_m": []}
+    coords = {"sensor": list(names), "axis": ["x", "y", "z"], "row": ["x", "y", "z"],
+              "col": ["x", "y", "z"], "angle": ["psi", "theta", "phi"]}
+    return az.from_dict({"posterior": resh, "sample_stats": {"lp": lp}}, dims=dims,
+                        coords=coords, attrs=attrs)
+
+
+def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, robust=True,
+                     max_seconds=300.0, max_steps=200_000, nwalkers=None, ess_min=400,
+                     rhat_max=1.01):
+    """Sample the joint posterior of an array calibration.
+
+    Parameters
+    ----------
+    x : ndarray (N, S, 3)
+        Raw readings (nT).
+    F : ndarray (N,)
+        Total field per epoch (``F_ref``) or the site value repeated.
+    array : ArrayConfig
+    ls : LSResult
+        The least-squares seed.
+    f_source : str
+        ``"F_ref"`` makes F known per epoch; otherwise the total field is sampled
+        with the array file's ``[field]`` value and sd as prior.
+    seed : int
+    progress : bool
+    robust : bool
+        Down-weight outlier epochs (spikes) with Student-t weights.
+    max_seconds, max_steps : sampling budget.
+
+    Returns
+    -------
+    cal : Calibration
+    posterior : xarray.DataTree
+    diagnostics : dict
+    warnings : list of str
+    """
+    names, ref = array.names, array.ref_index
+    S = len(names)
+    priors = [priors_for(s.sensor_type, array.priors, array.path) for s in array.sensors]
+    free = f_source != "F_ref"
+    fprior = (array.field.total(), array.field.sd_nT)
+    if robust:
+        ls_r = calibrate_ls(x, F, ref, names, loss="soft_l1")
+        ls = ls_r if np.all(np.isfinite(ls_r.noise)) else ls
+    off = ls.offsets
+    M = ls.matrices
+    sig = np.maximum(ls.noise, 1e-6 * fprior[0])
+    Fc = fprior[0] if free else float(np.mean(F))
+    weights = np.ones(len(x))
+    base = ArrayModel(x, F, ref, (off, M), free, fprior, priors, mean_weights=1 / sig**2)
+    for it in range(3):
+        if robust and it < 2:
+            e2, dof = base.epoch_residuals(off, M, sig, Fc)
+            weights = robust_weights(e2, dof)
+        # re-centre the moments at the current estimate (the scalar term is exact
+        # to second order about the centre)
+        base = base.recentred(off, M, epoch_weights=weights, mean_weights=1 / sig**2)
+        mm = MarginalModel(base)
+        phi0 = np.concatenate([np.log(sig), [Fc] if free else []])
+        phi_map, cov = laplace(mm.log_prob, phi0, _phi_scale(mm, sig))
+        o, Mm = mm.conditional(phi_map[None])
+        off, M = o[0], Mm[0]
+        sig, Fv = mm.split(phi_map)
+        sig, Fc = sig[0], float(Fv[0])
+    base = base.recentred(off, M)
+    mm = MarginalModel(base)
+    phi_map, cov = laplace(mm.log_prob, phi_map, np.sqrt(np.diag(cov)))
+    rng = np.random.default_rng(seed)
+
+    def expand(phi_draws):
+        """Full parameter draws: log noise, F, and a conditional draw of the calibration."""
+        C, Dr, k = phi_draws.shape
+        flat = phi_draws.reshape(-1, k)
+        o, Mx = mm.conditional(flat, rng)
+        lin = np.concatenate([o.reshape(len(flat), -1), Mx.reshape(len(flat), -1)], axis=1)
+        return np.concatenate([flat, lin], axis=1).reshape(C, Dr, -1), (o, Mx)
+
+    pnames = ([f"log_noise[{s}]" for s in names] + (["field"] if free else [])
+              + [f"offset[{s},{a}]" for s in names for a in "xyz"]
+              + [f"matrix[{s},{r}{c}]" for s in names for r in "xyz" for c in "xyz"])
+    res = run_until_converged(mm.log_prob, phi_map, cov, pnames, seed=seed,
+                              nwalkers=nwalkers, max_steps=max_steps, max_seconds=max_seconds,
+                              rhat_max=rhat_max, ess_min=ess_min, progress=progress,
+                              expand=expand)
+    C, Dr, _ = res.draws.shape
+    off, M = res.extra
+    sig, Fd = mm.split(res.phi.reshape(C * Dr, -1))
+    if not free:
+        Fd = np.full(C * Dr, float(np.mean(F)))
+    der = derived_quantities(M)
+    keep = weights >= 0.5
+    tmi, trms, floor = _per_draw_residuals(base, x, F, off, M, sig, array.positions, keep)
+    q = {"offset_nT": off, "matrix": M, "noise_nT": sig, "field_total_nT": Fd, **der,
+         "tmi_rms_nT": tmi, "tensor_rms_nT_per_m": trms, "tensor_noise_floor_nT_per_m": floor}
+    sensors = {}
+    for i, s in enumerate(names):
+        sensors[s] = {k: _summary(q[k][:, i]) for k in ("offset_nT", "matrix", "scale",
+                                                         "nonorthogonality_deg",
+                                                         "misalignment_deg", "noise_nT")}
+    ftot = _summary(Fd) if free else {"mean": float(np.mean(F)), "sd": None, "hdi90": None}
+    cal = Calibration(array=array.name, reference=array.reference, names=list(names),
+                      positions=array.positions, offsets=off.mean(axis=0),
+                      matrices=M.mean(axis=0), field_total=ftot, sensors=sensors)
+    n_down = int(np.sum(weights < 0.5))
+    diag = {
+        "method": "bayes", "converged": res.converged, "rhat_max": round(res.rhat_max, 4),
+        "ess_bulk_min": int(res.ess_bulk_min), "ess_tail_min": int(res.ess_tail_min),
+        "mcse_rel_max": round(res.mcse_rel_max, 4), "autocorr_time_max": round(res.tau_max, 1),
+        "worst_parameter": res.worst, "draws": int(C * Dr), "walkers": int(C),
+        "steps": int(res.steps), "burn": int(res.burn), "thin": int(res.thin),
+        "acceptance": round(res.acceptance, 3), "sampling_seconds": round(res.seconds, 2),
+        "criteria": {"rhat_max": rhat_max, "ess_min": ess_min},
+        "robust": {"enabled": bool(robust), "downweighted_epochs": n_down,
+                   "student_t_nu": NU, "outlier_p": OUTLIER_P},
+    }
+    warns = []
+    if n_down:
+        warns.append(f"spikes: {n_down} of {len(x)} epochs were down-weighted as outliers "
+                     "(robust likelihood); the residuals are computed without them")
+    if not res.converged:
+        warns.append(
+            f"convergence: the posterior did NOT converge within the budget ({res.steps} steps, "
+            f"{res.seconds:.0f} s): worst R-hat {res.rhat_max:.3f} ({res.worst}), bulk ESS "
+            f"{res.ess_bulk_min:.0f}, tail ESS {res.ess_tail_min:.0f}; record more epochs or "
+            "attitudes, or raise --max-seconds/--max-steps")
+    attrs = {"method": "bayes", "converged": int(res.converged), "reference": array.reference,
+             "array": array.name, "tensor_columns": ",".join(TENSOR_COLUMNS)}
+    tree = _posterior_tree((C, Dr), names, ref, q, res.log_prob, attrs)
+    cal.diagnostics = diag
+    return cal, tree, diag, warns
