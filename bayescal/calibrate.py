@@ -177,7 +177,10 @@ def calibrate(recording, array, method="bayes", seed=0, progress=False, **bayes_
         cal, posterior, diag, bwarns = sample_posterior(
             x, F, array, ls, f_source=fsrc, seed=seed, progress=progress, **bayes_options)
         warns += bwarns
-    res = residuals(x, cal.offsets, cal.matrices, F, tensor_op=op)
+    F_res = F
+    if fsrc != "F_ref" and cal.field_total.get("mean") is not None:
+        F_res = np.full(len(F), float(cal.field_total["mean"]))  # the estimated site field
+    res = residuals(x, cal.offsets, cal.matrices, F_res, tensor_op=op)
     cal.residuals = {"tmi_rms_nT": {k: dict(zip(names, map(float, v), strict=True))
                                     for k, v in res["tmi_rms_nT"].items()}}
     if op is not None:

@@ -1,13 +1,95 @@
-"""`bayescal demo` (not built yet)."""
+"""``bayescal demo``: simulate a cross array, calibrate it, apply it to a survey, report."""
 
-from ..errors import BayescalError
+from __future__ import annotations
+
+import os
+import sys
+
+import numpy as np
+
+DEMO_ARRAY = """\
+# The seed paper's planar cross: four fluxgates at +-10 cm on x and y.
+name = "cross4-demo"
+reference = "s1"
+sensor_type = "fluxgate"
+
+[field]
+total_nT = 54000.0
+sd_nT = 20.0
+inclination_deg = 60.0
+
+[[sensors]]
+name = "s1"
+position_m = [0.1, 0.0, 0.0]
+[[sensors]]
+name = "s2"
+position_m = [0.0, 0.1, 0.0]
+[[sensors]]
+name = "s3"
+position_m = [-0.1, 0.0, 0.0]
+[[sensors]]
+name = "s4"
+position_m = [0.0, -0.1, 0.0]
+"""
+DIPOLE = {"position_m": [0.0, 3.0, -1.5], "moment_Am2": [0.0, 0.0, 500.0]}
 
 
-def add_arguments(parser):
+def add_arguments(p):
     """Add the verb's options."""
-    parser.add_argument("rest", nargs="*")
+    p.add_argument("-o", "--output", default=os.path.join("reports", "demo"),
+                   help="output folder (default reports/demo)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--n", type=int, default=3000, help="calibration epochs (3000)")
+    p.add_argument("--noise-nT", type=float, default=1.0)
 
 
 def run(args):
     """Run the verb."""
-    raise BayescalError("'demo' is not built yet")
+    from ..arrayfile import read_array
+    from ..calibfile import write_calibration
+    from . import apply as apply_cmd
+    from . import calibrate as calibrate_cmd
+    from ..recording import read_recording, write_recording
+    from ..simulate import simulate
+
+    out = args.output
+    os.makedirs(out, exist_ok=True)
+    arr_path = os.path.join(out, "cross4-demo.toml")
+    with open(arr_path, "w", encoding="utf-8") as fh:
+        fh.write(DEMO_ARRAY)
+    array = read_array(arr_path)
+    say = lambda m: print(m, file=sys.stderr)  # noqa: E731
+    sim = simulate(array, n=args.n, noise_nT=args.noise_nT, attitudes="sphere", seed=args.seed)
+    rec_path = os.path.join(out, "calibration-run.csv")
+    write_recording(sim.recording, rec_path)
+    write_calibration(sim.truth, os.path.join(out, "truth.json"))
+    survey = simulate(array, n=600, noise_nT=args.noise_nT, attitudes="survey",
+                      seed=args.seed + 1000, errors=sim.errors, dipole=DIPOLE)
+    survey_path = os.path.join(out, "survey.csv")
+    write_recording(survey.recording, survey_path)
+    say(f"simulated {args.n} epochs of a full-sphere rotation -> {rec_path}")
+    ns = type("A", (), {})()
+    ns.recording, ns.array, ns.output, ns.seed, ns.method = rec_path, arr_path, out, args.seed, "bayes"
+    ns.no_report, ns.skip_bad, ns.max_seconds, ns.max_steps, ns.no_robust = (
+        False, False, 300.0, 200_000, False)
+    rc = calibrate_cmd.run(ns)
+    corrected = os.path.join(out, "survey-calibrated.csv")
+    ap = type("A", (), {})()
+    ap.calibration, ap.recording, ap.output = os.path.join(out, "calibration.json"), survey_path, corrected
+    ap.level, ap.draws, ap.seed, ap.skip_bad = 90.0, 400, args.seed, False
+    apply_cmd.run(ap)
+    res = read_recording(corrected)
+    from ..calibfile import read_calibration
+
+    cal = read_calibration(os.path.join(out, "calibration.json"))
+    err_o = np.abs(cal.offsets - sim.truth.offsets).max()
+    err_m = np.abs(cal.matrices - sim.truth.matrices).max()
+    inside = []
+    for c in ("G_xx", "G_xy", "G_xz", "G_yy", "G_yz", "G_zz"):
+        tr = res.extra[f"{c}_true"]
+        inside.append(np.mean((res.extra[f"{c}_lo"] <= tr) & (tr <= res.extra[f"{c}_hi"])))
+    say(f"against the simulator's truth: offsets within {err_o:.3f} nT, matrix entries within "
+        f"{err_m * 1e6:.1f} ppm; the 90 % tensor bands of the survey hold the true dipole "
+        f"tensor {100 * np.mean(inside):.1f} % of the time")
+    say(f"report: {os.path.join(out, 'report.pdf')}")
+    return rc
