@@ -2,17 +2,17 @@
 
 __version__ = "0.1.0"
 
-from .arrayfile import ArrayConfig, read_array  # noqa: E402
-from .calibfile import Calibration, read_calibration, write_calibration  # noqa: E402
-from .errors import (  # noqa: E402
+from .arrayfile import ArrayConfig, read_array
+from .calibfile import Calibration, read_calibration, write_calibration
+from .errors import (
     AcquisitionError,
     BayescalError,
     CalibrationError,
     InputError,
     MissingDependencyError,
 )
-from .recording import Recording, read_recording, write_recording  # noqa: E402
-from .simulate import simulate  # noqa: E402
+from .recording import Recording, read_recording, write_recording
+from .simulate import simulate
 
 __all__ = [
     "AcquisitionError",

@@ -104,7 +104,7 @@ def _posterior_tree(chains, names, ref, q, lp, attrs):
     import arviz as az
 
     C, Dr = chains
-    resh = {k: v.reshape((C, Dr) + v.shape[1:]) for k, v in q.items()}
+    resh = {k: v.reshape((C, Dr, *v.shape[1:])) for k, v in q.items()}
     dims = {"offset_nT": ["sensor", "axis"], "matrix": ["sensor", "row", "col"],
             "noise_nT": ["sensor"], "field_total_nT": [], "scale": ["sensor", "axis"],
             "nonorthogonality_deg": ["sensor", "angle"], "misalignment_deg": ["sensor", "axis"],
@@ -147,7 +147,6 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
     warnings : list of str
     """
     names, ref = array.names, array.ref_index
-    S = len(names)
     priors = [priors_for(s.sensor_type, array.priors, array.path) for s in array.sensors]
     free = f_source != "F_ref"
     fprior = (array.field.total(), array.field.sd_nT)

@@ -64,7 +64,8 @@ def algebraic_ellipsoid(x, F, where="sensor"):
     """
     x = np.asarray(x, float)
     if len(x) < 10:
-        raise CalibrationError(f"{where}: {len(x)} epochs cannot define an ellipsoid (>= 10 needed)")
+        raise CalibrationError(f"{where}: {len(x)} epochs cannot define an ellipsoid "
+                               "(>= 10 needed)")
     c = x.mean(axis=0)
     s = np.sqrt(np.mean(np.sum((x - c) ** 2, axis=1)))
     if not s > 0:
@@ -101,7 +102,8 @@ def algebraic_ellipsoid(x, F, where="sensor"):
     try:
         o = -np.linalg.solve(A, bv)
     except np.linalg.LinAlgError:
-        raise CalibrationError(f"{where}: the fitted quadric is singular (coverage too poor)") from None
+        raise CalibrationError(f"{where}: the fitted quadric is singular "
+                               "(coverage too poor)") from None
     gamma = o @ A @ o - d
     An = A / gamma
     if not (gamma > 0 and np.all(np.linalg.eigvalsh(An) > 0)):

@@ -15,8 +15,8 @@ __all__ = [
     "c_no",
     "rotation_matrix",
     "rotation_vector_deg",
-    "split_rotation_upper",
     "scale_nonorth",
+    "split_rotation_upper",
     "upper_from_scale_nonorth",
 ]
 
@@ -46,7 +46,7 @@ def rotation_vector_deg(R):
     R = np.asarray(R, float)
     flat = R.reshape(-1, 3, 3)
     out = Rotation.from_matrix(flat).as_rotvec(degrees=True)
-    return out.reshape(R.shape[:-2] + (3,))
+    return out.reshape((*R.shape[:-2], 3))
 
 
 def split_rotation_upper(M):

@@ -54,7 +54,7 @@ class TensorBands:
     method: str
 
     def columns(self):
-        """Output columns: ``G_xx``, ``G_xx_lo``, ``G_xx_hi``, ``G_xx_cal_sd``, ``G_xx_noise_sd`` ..."""
+        """Columns ``G_xx``, ``G_xx_lo``, ``G_xx_hi``, ``G_xx_cal_sd``, ``G_xx_noise_sd``, ..."""
         out = {}
         g = tensor_columns(self.tensor)
         for j, c in enumerate(TENSOR_COLUMNS):

@@ -268,11 +268,12 @@ def run_until_converged(log_prob, x_map, cov, names, seed=0, nwalkers=None, chun
     state = p0
     steps = 0
     result = None
+    tau_max = 1.0
     while True:
         state = sampler.run_mcmc(state, chunk, progress=False, skip_initial_state_check=True)
         steps += chunk
         chain = sampler.get_chain()
-        k = max(1, int(tau_max // 4)) if result is not None else 1
+        k = max(1, int(tau_max // 4))
         tau = emcee.autocorr.integrated_time(chain[steps // 3::k], tol=0, quiet=True) * k
         tau_max = float(np.nanmax(tau))
         burn = int(min(max(3 * tau_max, steps // 5), steps // 2))

@@ -117,7 +117,8 @@ def attitude_sequence(kind, n, rng=None, tilt_deg=30.0):
     heading = rng.uniform(0.0, 360.0, n)
     if kind == "tilt30":
         tilt = rng.uniform(-tilt_deg, tilt_deg, (n, 2))
-        return Rotation.from_euler("ZYX", np.column_stack([heading, tilt]), degrees=True).as_matrix()
+        angles = np.column_stack([heading, tilt])
+        return Rotation.from_euler("ZYX", angles, degrees=True).as_matrix()
     if kind == "planar":
         return Rotation.from_euler("Z", heading[:, None], degrees=True).as_matrix()
     if kind == "survey":
@@ -256,7 +257,7 @@ def simulate(array, n=3000, noise_nT=1.0, attitudes="sphere", seed=0, errors=Non
     x = x + rng.normal(size=x.shape) * sig[None, :, None]
     spike_idx = np.array([], dtype=int)
     if spikes:
-        k = int(round(spikes * n))
+        k = round(spikes * n)
         spike_idx = np.sort(rng.choice(n, size=k, replace=False))
         who = rng.integers(0, S, size=k)
         sign = rng.choice([-1.0, 1.0], size=(k, 3))

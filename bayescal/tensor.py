@@ -68,7 +68,7 @@ class TensorOperator:
     def __call__(self, fields):
         """Tensor (..., 3, 3) of fields (..., S, 3)."""
         f = np.asarray(fields, float)
-        g5 = f.reshape(f.shape[:-2] + (-1,)) @ self.matrix.T
+        g5 = f.reshape((*f.shape[:-2], -1)) @ self.matrix.T
         return _full(g5)
 
     def noise_sd(self, noise):

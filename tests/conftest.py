@@ -41,3 +41,61 @@ def write_file(tmp_path):
         return p
 
     return write
+
+
+# --- simulated arrays with known truth (session scope: shared by the core tests) ---
+
+SIM_EPOCHS = 3000  #: epochs of the shared full-sphere simulations
+SIM_NOISE_NT = 1.0  #: their white noise per axis (nT)
+
+
+@pytest.fixture(scope="session")
+def cross_array():
+    """The seed paper's planar cross, ``data/cross4-demo.toml`` (+-0.1 m, reference s1)."""
+    from bayescal.arrayfile import read_array
+
+    return read_array(REPO / "data" / "cross4-demo.toml")
+
+
+@pytest.fixture(scope="session")
+def ring_array():
+    """Eight sensors on a ring of radius 0.15 m, ``data/ring8.toml`` (reference r1)."""
+    from bayescal.arrayfile import read_array
+
+    return read_array(REPO / "data" / "ring8.toml")
+
+
+@pytest.fixture(scope="session")
+def cross_sim(cross_array):
+    """The cross turned through the full sphere: 3000 epochs, 1 nT noise, seed 1.
+
+    A :class:`bayescal.simulate.Simulation` (``.recording``, ``.truth``,
+    ``.errors``, ``.true_fields``); do not modify it, it is shared.
+    """
+    from bayescal.simulate import simulate
+
+    return simulate(cross_array, n=SIM_EPOCHS, noise_nT=SIM_NOISE_NT, attitudes="sphere", seed=1)
+
+
+@pytest.fixture(scope="session")
+def ring_sim(ring_array):
+    """The 8-sensor ring turned through the full sphere: 3000 epochs, 1 nT noise, seed 2."""
+    from bayescal.simulate import simulate
+
+    return simulate(ring_array, n=SIM_EPOCHS, noise_nT=SIM_NOISE_NT, attitudes="sphere", seed=2)
+
+
+@pytest.fixture(scope="session")
+def cross_cal_ls(cross_sim, cross_array):
+    """``calibrate(cross_sim.recording, cross_array, method="ls")``: a Calibration."""
+    from bayescal.calibrate import calibrate
+
+    return calibrate(cross_sim.recording, cross_array, method="ls")[0]
+
+
+@pytest.fixture(scope="session")
+def ring_cal_ls(ring_sim, ring_array):
+    """``calibrate(ring_sim.recording, ring_array, method="ls")``: a Calibration."""
+    from bayescal.calibrate import calibrate
+
+    return calibrate(ring_sim.recording, ring_array, method="ls")[0]

@@ -34,6 +34,15 @@ position_m = [0.0, -0.1, 0.0]
 DIPOLE = {"position_m": [0.0, 3.0, -1.5], "moment_Am2": [0.0, 0.0, 500.0]}
 
 
+def _args(module, argv):
+    """Parse ``argv`` with a verb module's own options (the demo runs the real verbs)."""
+    import argparse
+
+    p = argparse.ArgumentParser()
+    module.add_arguments(p)
+    return p.parse_args(argv)
+
+
 def add_arguments(p):
     """Add the verb's options."""
     p.add_argument("-o", "--output", default=os.path.join("reports", "demo"),
@@ -47,10 +56,10 @@ def run(args):
     """Run the verb."""
     from ..arrayfile import read_array
     from ..calibfile import write_calibration
-    from . import apply as apply_cmd
-    from . import calibrate as calibrate_cmd
     from ..recording import read_recording, write_recording
     from ..simulate import simulate
+    from . import apply as apply_cmd
+    from . import calibrate as calibrate_cmd
 
     out = args.output
     os.makedirs(out, exist_ok=True)
@@ -68,16 +77,11 @@ def run(args):
     survey_path = os.path.join(out, "survey.csv")
     write_recording(survey.recording, survey_path)
     say(f"simulated {args.n} epochs of a full-sphere rotation -> {rec_path}")
-    ns = type("A", (), {})()
-    ns.recording, ns.array, ns.output, ns.seed, ns.method = rec_path, arr_path, out, args.seed, "bayes"
-    ns.no_report, ns.skip_bad, ns.max_seconds, ns.max_steps, ns.no_robust = (
-        False, False, 300.0, 200_000, False)
-    rc = calibrate_cmd.run(ns)
+    rc = calibrate_cmd.run(_args(calibrate_cmd, [rec_path, "--array", arr_path, "-o", out,
+                                                  "--seed", str(args.seed)]))
     corrected = os.path.join(out, "survey-calibrated.csv")
-    ap = type("A", (), {})()
-    ap.calibration, ap.recording, ap.output = os.path.join(out, "calibration.json"), survey_path, corrected
-    ap.level, ap.draws, ap.seed, ap.skip_bad = 90.0, 400, args.seed, False
-    apply_cmd.run(ap)
+    apply_cmd.run(_args(apply_cmd, [os.path.join(out, "calibration.json"), survey_path,
+                                    "-o", corrected, "--seed", str(args.seed)]))
     res = read_recording(corrected)
     from ..calibfile import read_calibration
 
