@@ -62,8 +62,8 @@ def run(args):
     for w in cal.warnings:
         print(f"warning: {w}", file=sys.stderr)
     res = cal.residuals
-    line = ", ".join(f"{s} {res['tmi_rms_nT']['raw'][s]:.1f} -> {res['tmi_rms_nT']['calibrated'][s]:.2f}"
-                     for s in cal.names)
+    tmi = res["tmi_rms_nT"]
+    line = ", ".join(f"{s} {tmi['raw'][s]:.1f} -> {tmi['calibrated'][s]:.2f}" for s in cal.names)
     print(f"total-field residual RMS (nT): {line}", file=sys.stderr)
     if "tensor_rms_nT_per_m" in res:
         t = res["tensor_rms_nT_per_m"]
