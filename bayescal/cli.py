@@ -3,7 +3,8 @@
 Each verb lives in ``bayescal.commands.<verb>`` with two functions,
 ``add_arguments(parser)`` and ``run(args) -> int``. Errors the user can cause
 become one line on stderr and exit status 2; a posterior that did not
-converge gives exit status 3.
+converge gives exit status 3; an internal error (a bug) gives exit status 70,
+so that it never reads as ``accept``'s FAIL (1).
 """
 
 from __future__ import annotations
@@ -16,7 +17,9 @@ import sys
 from . import __version__
 from .errors import BayescalError
 
-__all__ = ["main"]
+__all__ = ["INTERNAL_ERROR", "main"]
+
+INTERNAL_ERROR = 70  # EX_SOFTWARE
 
 VERBS = {
     "simulate": "simulate a rotating array with known errors",
@@ -72,7 +75,7 @@ def main(argv=None):
             f"bayescal {args.verb}: internal error: {type(exc).__name__}: {exc} "
             "(set BAYESCAL_DEBUG=1 for the traceback and please report it)\n"
         )
-        return 1
+        return INTERNAL_ERROR
 
 
 if __name__ == "__main__":  # pragma: no cover
