@@ -271,10 +271,15 @@ def evaluate(loaded, spec):
                       sampled=loaded.draws.sampled, notes=notes)
 
 
+def down3(p):
+    """A probability to three decimals, rounded down, so a FAIL at 0.9499 never reads 0.950."""
+    return f"{np.floor(p * 1000.0 + 1e-9) / 1000.0:.3f}"
+
+
 def probability_text(r):
     """A requirement's probability as text, labelled when it is a point estimate."""
     if r.sampled:
-        return f"P={r.probability:.3f}"
+        return f"P={down3(r.probability)}"
     return f"P={r.probability:.0f} (point estimate; probability not available)"
 
 

@@ -27,28 +27,25 @@ NU = 4.0            # Student-t degrees of freedom of the robust weights
 OUTLIER_P = 1e-4    # an epoch is an outlier when its residual is this improbable
 
 
-def robust_weights(e2, dof, nu=NU, p=OUTLIER_P):
+def robust_weights(e2, dof, nu=NU, p=OUTLIER_P, max_fraction=0.2):
     """Student-t weights ``(nu + dof) / (nu + e2)`` for epochs beyond the chi2 quantile.
 
-    Epochs whose standardised squared residual ``e2`` is below the ``1 - p``
-    quantile of chi2(``dof``) keep weight 1, so clean data are left untouched.
+    ``e2`` is first scaled so that its median is chi2(``dof``)'s median when it
+    is above it (a model that fits every epoch a little worse is misfit, not a
+    spike). Epochs below the ``1 - p`` quantile keep weight 1, so clean data are
+    left untouched; at most ``max_fraction`` of the epochs (the worst) are
+    down-weighted.
     """
+    e2 = np.asarray(e2, float)
+    med = np.median(e2)
+    ref = stats.chi2.median(dof)
+    if med > ref:
+        e2 = e2 * (ref / med)
     thr = stats.chi2.ppf(1.0 - p, dof)
+    k = int(max_fraction * len(e2))
+    if np.sum(e2 > thr) > k:
+        thr = max(thr, np.partition(e2, len(e2) - k - 1)[len(e2) - k - 1])
     return np.where(e2 > thr, np.minimum(1.0, (nu + dof) / (nu + e2)), 1.0)
-
-
-def _rough_scale(model, noise):
-    """Rough posterior sd of each parameter, to set the optimiser's units."""
-    L, N, F0 = model.layout, model.N, model.F0
-    sc = np.zeros(L.ndim)
-    for i in range(model.S):
-        s = noise[i]
-        sc[L.offset[i]] = 3.0 * s * np.sqrt(3.0 / N)
-        sc[L.matrix[i]] = 3.0 * s / F0 * np.sqrt(5.0 / N)
-        sc[L.lognoise[i]] = 1.0 / np.sqrt(2.0 * N)
-    if L.free_field:
-        sc[L.field] = min(model.field_prior[1], 3 * float(np.mean(noise)) / np.sqrt(N) * 10)
-    return sc
 
 
 def _phi_scale(mm, sig):
@@ -77,14 +74,25 @@ def _per_draw_residuals(model, x, F, off, M, sig, positions, mask):
         op = tensor_operator(positions)
     except Exception:
         op = None
-    for d in range(D):
-        b = np.einsum("sab,nsb->nsa", M[d], xs - off[d][None])
-        tmi[d] = np.sqrt(np.mean((np.linalg.norm(b, axis=2) - Fs[:, None]) ** 2, axis=0))
+    n = len(xs)
+    xs_t = np.ascontiguousarray(xs.transpose(1, 0, 2))     # (S, n, 3)
+    step = max(1, 200_000 // max(1, n * model.S))    # draws per batch (bounded memory)
+    for d0 in range(0, D, step):
+        sl = slice(d0, min(D, d0 + step))
+        Md = M[sl]
+        # b[d, s, n] = M[d, s] (x[n, s] - O[d, s]), as batched matrix products
+        b = xs_t[None] @ Md.transpose(0, 1, 3, 2) - np.einsum("dsab,dsb->dsa", Md,
+                                                              off[sl])[:, :, None, :]
+        tmi[sl] = np.sqrt(np.mean((np.sqrt(np.sum(b * b, axis=3)) - Fs[None, None]) ** 2,
+                                  axis=2))
         if op is not None:
-            g5 = b.reshape(len(b), -1) @ op.matrix.T
-            g6 = np.column_stack([g5, -(g5[:, 0] + g5[:, 3])])
-            trms[d] = np.sqrt(np.mean(g6**2))
-            floor[d] = np.sqrt(np.mean(op.noise_sd(sig[d]) ** 2))
+            g5 = b.transpose(0, 2, 1, 3).reshape(b.shape[0], n, -1) @ op.matrix.T
+            g6 = np.concatenate([g5, -(g5[..., :1] + g5[..., 3:4])], axis=2)
+            trms[sl] = np.sqrt(np.mean(g6**2, axis=(1, 2)))
+    if op is not None:
+        m6 = np.vstack([op.matrix, -(op.matrix[0] + op.matrix[3])])
+        var_in = np.repeat(sig**2, 3, axis=1)             # (D, 3S)
+        floor = np.sqrt(np.mean(var_in @ (m6**2).T, axis=1))
     return tmi, trms, floor
 
 
@@ -200,6 +208,8 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
         Fd = np.full(C * Dr, float(np.mean(F)))
     der = derived_quantities(M)
     keep = weights >= 0.5
+    if keep.sum() < 10:
+        keep = np.ones(len(weights), bool)
     tmi, trms, floor = _per_draw_residuals(base, x, F, off, M, sig, array.positions, keep)
     q = {"offset_nT": off, "matrix": M, "noise_nT": sig, "field_total_nT": Fd, **der,
          "tmi_rms_nT": tmi, "tensor_rms_nT_per_m": trms, "tensor_noise_floor_nT_per_m": floor}

@@ -9,6 +9,10 @@ with residuals, coverage diagnostics and warnings.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import glob
+import os
 import time
 from dataclasses import dataclass
 
@@ -21,7 +25,10 @@ from .errors import InputError
 from .misalignment import procrustes_rotation
 from .tensor import tensor_operator, tensor_rms
 
-__all__ = ["LSResult", "calibrate", "calibrate_ls", "field_for", "residuals"]
+__all__ = ["LSResult", "calibrate", "calibrate_ls", "field_for", "misfit_warnings", "residuals",
+           "static_noise"]
+
+MISFIT_RATIO = 1.5   # posterior noise above this many times the static noise is a misfit
 
 
 @dataclass
@@ -135,7 +142,134 @@ def coverage_warnings(readings, offsets, uppers, names):
     return reports, warns
 
 
-def calibrate(recording, array, method="bayes", seed=0, progress=False, **bayes_options):
+def _openblas_thread_controls():
+    """(get, set) pairs of every OpenBLAS bundled with numpy and scipy (Linux wheels)."""
+    out = []
+    for mod in ("numpy", "scipy"):
+        try:
+            pkg = __import__(mod)
+        except ImportError:  # pragma: no cover
+            continue
+        libdir = os.path.join(os.path.dirname(os.path.dirname(pkg.__file__)), f"{mod}.libs")
+        for path in glob.glob(os.path.join(libdir, "*openblas*.so*")):
+            try:
+                lib = ctypes.CDLL(path)
+            except OSError:  # pragma: no cover
+                continue
+            for get, set_ in (("scipy_openblas_get_num_threads64_",
+                               "scipy_openblas_set_num_threads64_"),
+                              ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
+                              ("openblas_get_num_threads", "openblas_set_num_threads")):
+                if hasattr(lib, get) and hasattr(lib, set_):
+                    out.append((getattr(lib, get), getattr(lib, set_)))
+                    break
+    return out
+
+
+@contextlib.contextmanager
+def single_thread_blas():
+    """Run the block with OpenBLAS on one thread (restored afterwards).
+
+    The engine's linear algebra is many small problems (3 x 3 to ~60 x 60
+    matrices, batched over walkers, and moments of the epochs with ~40
+    columns): threads only add synchronisation, and on a loaded 2-core machine
+    OpenBLAS's spinning threads made the calibration of 100,000 epochs 3x
+    slower. A no-op where OpenBLAS is not found (or ``BAYESCAL_BLAS_THREADS``
+    is set, to keep the threads as they are).
+    """
+    ctl = [] if os.environ.get("BAYESCAL_BLAS_THREADS") else _openblas_thread_controls()
+    saved = []
+    for get, set_ in ctl:
+        try:
+            saved.append((set_, int(get())))
+            set_(1)
+        except Exception:  # pragma: no cover - foreign ABI
+            continue
+    try:
+        yield
+    finally:
+        for set_, n in saved:
+            with contextlib.suppress(Exception):
+                set_(n)
+
+
+def static_noise(static, names, where=None):
+    """Per-sensor, per-axis noise sd (nT) of a recording at rest, after a linear detrend.
+
+    Parameters
+    ----------
+    static : Recording
+        The same sensors, not moved (e.g. ten minutes on a table).
+    names : list of str
+
+    Returns
+    -------
+    ndarray (S, 3)
+    """
+    x = static.stacked(names)
+    if len(x) < 10:
+        raise InputError(f"the static recording has {len(x)} rows; at least 10 are needed", where)
+    t = np.asarray(static.t, float)
+    A = np.column_stack([np.ones_like(t), t - t.mean()])
+    flat = x.reshape(len(x), -1)
+    coef, *_ = np.linalg.lstsq(A, flat, rcond=None)
+    res = flat - A @ coef
+    return (res.std(axis=0, ddof=2)).reshape(x.shape[1], 3)
+
+
+def misfit_warnings(cal, static_sd):
+    """Warnings where the calibration's noise clearly exceeds the noise at rest.
+
+    The static per-axis sds are taken into the output frame through the
+    calibration matrix (``M diag(s^2) M^T``) and compared, as an rms over the
+    axes, with the calibration's isotropic noise sd.
+
+    Returns
+    -------
+    at_rest : ndarray (S,)
+        The static noise in the output frame (nT).
+    warnings : list of str
+    """
+    at_rest = np.empty(len(cal.names))
+    warns = []
+    noise = cal.noise
+    for i, s in enumerate(cal.names):
+        M = cal.matrices[i]
+        at_rest[i] = float(np.sqrt(np.trace(M @ np.diag(static_sd[i] ** 2) @ M.T) / 3.0))
+        if np.isfinite(noise[i]) and noise[i] > MISFIT_RATIO * at_rest[i]:
+            warns.append(
+                f"misfit: sensor {s}: the calibration leaves {noise[i]:.3g} nT of noise, the "
+                f"sensor shows {at_rest[i]:.3g} nT at rest; unmodelled errors (nonlinearity, "
+                "temperature, timing, field not uniform)")
+    return at_rest, warns
+
+
+def calibrate(recording, array, method="bayes", seed=0, progress=False, static=None,
+              **bayes_options):
+    """Calibrate an array from a recording (see :func:`_calibrate`).
+
+    ``static`` (a :class:`~bayescal.recording.Recording` of the same sensors at
+    rest, optional) gives each sensor's noise independently of any fit: stored
+    as ``diagnostics["static_noise_nT"]`` (per axis, detrended) and compared with
+    the calibration's noise; a calibration that leaves more than
+    :data:`MISFIT_RATIO` times the noise at rest gets a ``misfit`` warning.
+    """
+    with single_thread_blas():
+        cal, posterior = _calibrate(recording, array, method, seed, progress, **bayes_options)
+        if static is not None:
+            sd = static_noise(static, array.names, getattr(static, "path", None))
+            at_rest, warns = misfit_warnings(cal, sd)
+            cal.diagnostics["static_noise_nT"] = {
+                s: [float(v) for v in sd[i]] for i, s in enumerate(array.names)}
+            cal.diagnostics["noise_vs_static"] = {
+                s: {"calibration_nT": float(cal.noise[i]), "at_rest_nT": float(at_rest[i]),
+                    "ratio": float(cal.noise[i] / at_rest[i]), "threshold": MISFIT_RATIO}
+                for i, s in enumerate(array.names)}
+            cal.warnings = list(cal.warnings) + warns
+    return cal, posterior
+
+
+def _calibrate(recording, array, method="bayes", seed=0, progress=False, **bayes_options):
     """Calibrate an array from a recording.
 
     Parameters

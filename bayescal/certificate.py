@@ -5,7 +5,7 @@ from __future__ import annotations
 import hashlib
 import os
 
-from .accept import REQUIREMENTS
+from .accept import REQUIREMENTS, down3
 from .pdfpage import PdfDoc, fixed_date
 from .reportdata import report_date
 from .reportpages import DASH, METHODS, verdict
@@ -76,7 +76,7 @@ def write_certificate(acc, path):
         p.heading("Requirements", size=11)
         rows = []
         for r in acc.results:
-            prob = f"{r.probability:.3f}" if r.sampled else f"{r.probability:.0f} (point)"
+            prob = down3(r.probability) if r.sampled else f"{r.probability:.0f} (point)"
             rows.append([r.key, _COMPARED.get(r.key, r.what), f"<= {_num(r.limit, r.unit)}",
                          f"{_num(r.measured, r.unit)}" + (f" ({r.where})" if r.where else ""),
                          _num(r.quantile, r.unit), prob, "PASS" if r.passed else "FAIL"])
@@ -102,7 +102,7 @@ def write_certificate(acc, path):
         keys = [r.key for r in acc.results]
         rows = []
         for s in sensors:
-            rows.append([s] + [(f"{r.per_sensor[s]:.3f}" if s in r.per_sensor else DASH)
+            rows.append([s] + [(down3(r.per_sensor[s]) if s in r.per_sensor else DASH)
                                for r in acc.results])
         w = min(0.13, 0.84 / max(1, len(keys)))
         p = doc.table(p, "Acceptance certificate", ["sensor"] + [_SHORT[k] for k in keys], rows,

@@ -16,6 +16,9 @@ ties counting one half. The verdict uses :data:`THRESHOLD`:
 - ``B better (P=...)`` when P <= 0.05 (the P shown is then that B is better, 1 - P),
 - ``no clear difference`` in between.
 
+The P shown is rounded down to two decimals, so it never overstates (0.995
+reads 0.99).
+
 So two builds of the same hardware show "no clear difference" on most
 figures, but, like any 90 % two-sided rule, on about one figure in ten by
 chance. Without posterior draws (``--method ls``) the point values are
@@ -158,10 +161,15 @@ def _verdict(p, a, b):
             return "equal (point values)"
         return ("A lower" if a[0] < b[0] else "B lower") + " (point values, no probability)"
     if p >= THRESHOLD:
-        return f"A better (P={p:.2f})"
+        return f"A better (P={_down(p)})"
     if p <= 1.0 - THRESHOLD:
-        return f"B better (P={1.0 - p:.2f})"
+        return f"B better (P={_down(1.0 - p)})"
     return "no clear difference"
+
+
+def _down(p):
+    """A probability to two decimals, rounded down: 0.995 reads 0.99, never 1.00."""
+    return f"{np.floor(p * 100.0 + 1e-9) / 100.0:.2f}"
 
 
 def _pair_sensors(ca, cb):

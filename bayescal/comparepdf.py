@@ -19,15 +19,28 @@ _AB = [{"color": "#000000", "marker": "o", "linestyle": "-"},
        {"color": "#777777", "marker": "s", "linestyle": "--"}]
 
 
+def _short_folders(a, b):
+    """The two folders' names, with as many parent folders as it takes to tell them apart."""
+    pa, pb = (os.path.normpath(os.path.abspath(x)).split(os.sep) for x in (a, b))
+    for k in range(1, max(len(pa), len(pb)) + 1):
+        sa, sb = os.sep.join(pa[-k:]), os.sep.join(pb[-k:])
+        if sa != sb:
+            return sa, sb
+    return sa, sb
+
+
 def _build_rows(comp):
     rows = []
-    for key, label in (("array", "array"), ("folder", "folder"), ("method", "method"),
-                       ("verdict", "convergence"), ("draws", "draws"), ("epochs", "epochs"),
-                       ("date", "date")):
+    folders = _short_folders(comp.a.folder, comp.b.folder)
+    keys = [("array", "array"), ("folder", "folder"), ("method", "method"),
+            ("verdict", "convergence"), ("draws", "draws"), ("epochs", "epochs")]
+    if report_date(comp.a.calibration) or report_date(comp.b.calibration):
+        keys.append(("date", "date"))  # no row when neither build records one
+    for key, label in keys:
         vals = []
         for r in (comp.a, comp.b):
             c = r.calibration
-            v = {"array": c.array, "folder": os.path.basename(os.path.normpath(r.folder)),
+            v = {"array": c.array, "folder": folders[r is comp.b],
                  "method": c.method, "verdict": verdict(c)[0],
                  "draws": str(r.draws.n) if r.draws.sampled else "point estimate",
                  "epochs": fmt((c.diagnostics or {}).get("epochs"), "{:.0f}"),

@@ -50,7 +50,8 @@ class MarginalModel:
             self.sl_c.append(np.arange(k, k + 3))
             k += 3
         n = self.n_lin = k
-        # vec(H_i) = h0_i + J_i theta, row-major (3, d)
+        # vec(H_i) = h0_i + J_i theta, row-major (3, d); theta is then taken relative
+        # to the centre theta_c (see below)
         J = np.zeros((S, 3 * d, n))
         h0 = np.zeros((S, 3 * d))
         for i in range(S):
@@ -64,6 +65,17 @@ class MarginalModel:
             for r in range(3):
                 J[i, r * d + d - 1, self.sl_c[i][r]] = 1.0
                 h0[i, r * d + r] = -1.0
+        # Expand about the centre calibration (E_i = I, c_i = 0), not about theta = 0:
+        # there H_i u_k is the small difference of sensor i from the reference, so the
+        # constant and linear terms below are small. About theta = 0 they are of order
+        # N w (w = F0^2 / s^2, ~1e15 for 1e5 epochs) and cancel against the quadratic
+        # form, leaving rounding noise of order 0.1-1 in the log density that ruins the
+        # Laplace fit and the sampler's mixing for large recordings.
+        theta_c = np.zeros(n)
+        for i in range(S):
+            theta_c[self.sl_E[i][[0, 3, 5] if i == ref else [0, 4, 8]]] = 1.0
+        self.theta_c = theta_c
+        h0 = h0 + np.einsum("ian,n->ia", J, theta_c)
         Sh = np.kron(np.eye(3), b.Suu)
         JS = np.einsum("iab,bc->iac", J.transpose(0, 2, 1), Sh)       # (S, n, 3d)
         self.K = np.einsum("ian,jnb->ijab", JS, J.transpose(0, 2, 1).transpose(0, 2, 1))
@@ -74,6 +86,10 @@ class MarginalModel:
         hs0 = 2.0 * np.einsum("i,ia->a", a, h0)
         self.Ks = Js.T @ b.A2 @ Js
         self.ks = Js.T @ (b.A2 @ hs0 + b.a1)
+        self.ksA = Js.T @ (b.A2 @ hs0)
+        self.ksa = Js.T @ b.a1
+        self.gsA = float(hs0 @ b.A2 @ hs0)
+        self.gsa = float(b.a1 @ hs0)
         self.ksphi = Js.T @ b.sphi
         self.gs = float(hs0 @ b.A2 @ hs0 + 2.0 * b.a1 @ hs0)
         self.gsphi = float(b.sphi @ hs0)
@@ -110,6 +126,7 @@ class MarginalModel:
             cov_c = (pr.offset_sd_nT / self.F0) ** 2 * Mc @ Mc.T
             P0[np.ix_(sc, sc)] = np.linalg.inv(cov_c)
             m0[sc] = Mc @ b.Oc[i] / self.F0
+        m0 = m0 - self.theta_c   # relative to the centre, like the linear parameters
         self.P0, self.m0 = P0, m0
         self.P0m0 = P0 @ m0
         self.m0P0m0 = float(m0 @ P0 @ m0)
@@ -133,30 +150,52 @@ class MarginalModel:
         s = sig / self.F0
         w = 1.0 / s**2
         Wt = w.sum(axis=1)
-        ww = w[:, :, None] * w[:, None, :] / Wt[:, None, None]
-        Q = np.einsum("wi,iiab->wab", w, self.K) - np.einsum("wij,ijab->wab", ww, self.K)
-        kk = self.k + self.k.transpose(1, 0, 2)
-        beta_R = (np.einsum("wi,iia->wa", w, 2 * self.k) - np.einsum("wij,ija->wa", ww, kk))
-        gam_R = np.einsum("wi,ii->w", w, self.g) - np.einsum("wij,ij->w", ww, self.g)
+        ww = (w[:, :, None] * w[:, None, :] / Wt[:, None, None]).reshape(len(w), -1)
+        # the sums over sensor pairs as matrix products (BLAS), not einsum loops
+        S, n = self.S, self.n_lin
+        if not hasattr(self, "_Kd"):
+            ii = np.arange(S)
+            self._Kd = self.K[ii, ii].reshape(S, n * n)
+            self._Kf = self.K.reshape(S * S, n * n)
+            self._kd = 2.0 * self.k[ii, ii]
+            self._kk = (self.k + self.k.transpose(1, 0, 2)).reshape(S * S, n)
+            self._gd = np.diag(self.g).copy()
+            self._gf = self.g.reshape(-1)
+        Q = (w @ self._Kd - ww @ self._Kf).reshape(len(w), n, n)
+        beta_R = w @ self._kd - ww @ self._kk
+        gam_R = w @ self._gd - ww @ self._gf
         Q = 0.5 * (Q + Q.transpose(0, 2, 1))
         sbar2 = np.einsum("s,ws->w", b.a**2, s**2)
         if self.free_field:
-            f2 = (F / self.F0) ** 2
-            dlt = f2 - 1.0
-            qs = 1.0 / (sbar2 * f2)
-            lin_s = self.ks[None] - dlt[:, None] * self.ksphi[None]
-            gam_s = b.A0 - 2 * dlt * b.s1 + dlt**2 * b.s0 - 2 * dlt * self.gsphi + self.gs
+            # the scalar residual linearised about the centre scaled by f = F / F0
+            # (see ArrayModel.log_likelihood): sum r^2 = t Ks t + 2 t . lin_s + gam_s
+            fr = F / self.F0
+            f2 = fr**2
+            qs = 1.0 / sbar2
+            lin_s = (self.ksA[None] + (2.0 - fr)[:, None] * self.ksa[None]
+                     - 2.0 * (fr - 1.0)[:, None] * self.ksphi[None])
+            gam_s = (self.gsA + 2.0 * (2.0 - fr) * self.gsa - 4.0 * (fr - 1.0) * self.gsphi
+                     + (2.0 - fr) ** 2 * b.A0 - 4.0 * (2.0 - fr) * (fr - 1.0) * b.s1
+                     + 4.0 * (fr - 1.0) ** 2 * b.s0)
         else:
             f2 = np.ones(len(F))
             qs = 1.0 / sbar2
             lin_s = np.broadcast_to(self.ks, (len(F), self.n_lin))
             gam_s = np.full(len(F), b.A0 + self.gs)
         Q = Q + qs[:, None, None] * self.Ks[None] + self.P0[None]
-        beta = -0.5 * beta_R - qs[:, None] * lin_s + self.jac[None] + self.P0m0[None]
+        # Jacobian N sum_i log det E_i, linearised about E_i = f I (f = F / F0): the
+        # calibration scales with the field, so that is where the conditional sits.
+        # (About E_i = I instead, the log det's curvature along the scale is lost
+        # and, for one sensor with a wide field prior, the marginal of F turned
+        # convex: 3N(f - 1) in place of 3N log f.)
+        f = np.sqrt(f2)
+        beta = (-0.5 * beta_R - qs[:, None] * lin_s + self.jac[None] / f[:, None]
+                + self.P0m0[None])
         N = self.N
         const = (-0.5 * gam_R - 0.5 * qs * gam_s - 0.5 * self.m0P0m0
                  - 3.0 * N * np.log(s).sum(axis=1) - 1.5 * N * np.log(Wt)
-                 - 0.5 * N * np.log(sbar2) - N * np.log(f2))
+                 - 0.5 * N * np.log(sbar2) - N * np.log(f2)
+                 + 3.0 * self.S * N * (np.log(f) + 1.0 / f - 1.0))
         return Q, beta, const
 
     def log_prior_phi(self, sig, F):
@@ -180,14 +219,22 @@ class MarginalModel:
             return out
         sig, F = self.split(phi[ok])
         Q, beta, const = self._system(sig, F)
+        idx = np.flatnonzero(ok)
         try:
             L = np.linalg.cholesky(Q)
         except np.linalg.LinAlgError:
-            return out
+            # a walker whose precision is not positive definite is outside the
+            # support; it must not take the others with it
+            good = np.array([np.all(np.linalg.eigvalsh(q) > 0) for q in Q])
+            if not good.any():
+                return out
+            idx, Q, beta, const = idx[good], Q[good], beta[good], const[good]
+            sig, F = sig[good], F[good]
+            L = np.linalg.cholesky(Q)
         y = np.linalg.solve(L, beta[..., None])[..., 0]
         logdet = 2.0 * np.sum(np.log(np.einsum("wii->wi", L)), axis=1)
         val = const + 0.5 * np.sum(y**2, axis=1) - 0.5 * logdet + self.log_prior_phi(sig, F)
-        out[np.flatnonzero(ok)] = np.where(np.isfinite(val), val, -np.inf)
+        out[idx] = np.where(np.isfinite(val), val, -np.inf)
         return out
 
     def conditional(self, phi, rng=None):
@@ -212,6 +259,7 @@ class MarginalModel:
     def to_physical(self, theta):
         """Offsets (W, S, 3) nT and matrices (W, S, 3, 3) of linear parameters (W, n)."""
         b = self.base
+        theta = np.asarray(theta, float) + self.theta_c   # absolute linear parameters
         W = theta.shape[0]
         E = np.zeros((W, self.S, 3, 3))
         c = np.zeros((W, self.S, 3))

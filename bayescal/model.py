@@ -242,10 +242,15 @@ class ArrayModel:
         h = 2.0 * np.einsum("s,wsab->wab", self.a, H).reshape(len(H), -1)
         quad = np.einsum("wi,ij,wj->w", h, self.A2, h, optimize=True) + 2.0 * h @ self.a1
         if self.free_field:
-            f2 = (F / self.F0) ** 2
-            dlt = f2 - 1.0
-            ssq = (self.A0 - 2.0 * dlt * self.s1 + dlt**2 * self.s0 - 2.0 * dlt * (h @ self.sphi)
-                   + quad) / f2
+            # linearised about the centre scaled by f = F / F0 (where the calibration
+            # sits for that field), so exact to second order for any f:
+            # 2 r = (2 - f) rho - 2 (f - 1) + 2 xr . gbar, rho = |xr|^2 - 1
+            fr = F / self.F0
+            f2 = fr**2
+            ssq = ((2.0 - fr) ** 2 * self.A0 - 4.0 * (2.0 - fr) * (fr - 1.0) * self.s1
+                   + 4.0 * (fr - 1.0) ** 2 * self.s0 + 2.0 * (2.0 - fr) * (h @ self.a1)
+                   - 4.0 * (fr - 1.0) * (h @ self.sphi)
+                   + np.einsum("wi,ij,wj->w", h, self.A2, h, optimize=True))
         else:
             ssq = self.A0 + quad
         sbar2_s = np.einsum("s,ws->w", self.a**2, s**2)
@@ -296,7 +301,11 @@ class ArrayModel:
         rel = -0.5 * np.einsum("n,ws,wns->w", self.epoch_weights, w, dev)
         gbar = np.einsum("s,wnsa->wna", self.a, g)
         f = (F / self.F0)[:, None] if self.free_field else self.f[None]
-        r = (np.sum(xr**2, axis=1)[None] - f**2 + 2.0 * np.einsum("na,wna->wn", xr, gbar)) / (2 * f)
+        xg = np.einsum("na,wna->wn", xr, gbar)
+        if self.free_field:   # about the centre scaled by f (see log_likelihood)
+            r = ((2.0 - f) * (np.sum(xr**2, axis=1)[None] - 1.0) - 2.0 * (f - 1.0)) / 2.0 + xg
+        else:
+            r = (np.sum(xr**2, axis=1)[None] - f**2 + 2.0 * xg) / (2 * f)
         sbar2_s = np.einsum("s,ws->w", self.a**2, s**2)
         scal = -0.5 * (r**2 @ self.epoch_weights) / sbar2_s - 0.5 * N * np.log(sbar2_s)
         if self.free_field:

@@ -31,14 +31,15 @@ ESS_MIN = 400     # flag below (bulk and tail)
 CONVERGENCE_QUANTITIES = ("offset_nT", "scale", "nonorthogonality_deg", "misalignment_deg",
                           "noise_nT")
 ARRAY_QUANTITIES = ("field_total_nT", "tensor_rms_nT_per_m")
-_DATE_KEYS = ("created", "date", "calibrated", "start")
+_DATE_KEYS = ("created", "date", "calibrated", "start", "started")  # acquire: started
 
 
 def report_date(cal, recording=None):
     """The date of a calibration as text, or None when nothing records it.
 
     Looks at the calibration's diagnostics and extra fields, then the
-    recording's metadata, for ``created``, ``date``, ``calibrated`` or ``start``.
+    recording's metadata, for ``created``, ``date``, ``calibrated``, ``start`` or
+    ``started`` (what ``bayescal acquire`` writes).
     """
     for src in (cal.diagnostics or {}, cal.extra or {},
                 {} if recording is None else recording.metadata):

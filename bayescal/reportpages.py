@@ -29,6 +29,9 @@ QUANTITY_ROWS = (  # key, label, components, format
     ("misalignment_deg", "misalignment (deg)", "xyz", "{:.4f}"),
     ("noise_nT", "noise sd (nT)", ("",), "{:.3f}"),
 )
+FIELD_SOURCES = {"F_ref": "the recording's F_ref column",
+                 "value": "the array file's site value",
+                 "IGRF": "IGRF at the array file's site"}
 LABELS = {"offset_nT": "offset", "scale": "scale", "nonorthogonality_deg": "non-orthogonality",
           "misalignment_deg": "misalignment", "noise_nT": "noise",
           "field_total_nT": "total field", "tensor_rms_nT_per_m": "tensor RMS"}
@@ -94,13 +97,14 @@ def summary_page(doc, cal, draws, date, recording, array, notes=()):
     if ft.get("sd") is not None:
         ft_text += f" ± {fmt(ft.get('sd'), '{:.2f}')} nT (sd)"
     stype = f", {array.sensor_type}" if array is not None else ""
+    src = d.get("field_source")
     rows = [
         ["array", f"{cal.array} ({len(cal.names)} sensors{stype}: {', '.join(cal.names)})"],
         ["reference sensor", f"{cal.reference} (its frame is the output frame)"],
-        ["date", date or "not recorded in the calibration"],
+        *([["date", date]] if date else []),  # no row at all when nothing records one
         ["method", METHODS.get(cal.method, cal.method)],
-        ["epochs", f"{fmt(d.get('epochs'), '{:.0f}')} (total field: "
-                   f"{d.get('field_source', 'unknown')})"],
+        ["epochs", fmt(d.get("epochs"), "{:.0f}")
+         + (f" (total field from {FIELD_SOURCES.get(src, src)})" if src else "")],
         ["total field", ft_text],
         ["calibration time", f"{fmt(d.get('seconds'), '{:.3g}')} s"],
     ]
@@ -370,6 +374,22 @@ def convergence_pages(doc, cal, posterior, draws, rows_per_page=6, max_chains=8)
         doc.add(p)
 
 
+def _scale_note(draws, idx, k):
+    """A sentence on the scale factors moving with the site field, when they do."""
+    if not draws.has("field_total_nT"):
+        return ""
+    F = draws["field_total_nT"][idx]
+    if not (np.all(np.isfinite(F)) and np.std(F) > 0 and np.all(np.std(k, axis=0) > 0)):
+        return ""
+    r = float(np.corrcoef(F, k[:, 0])[0, 1])
+    if abs(r) < 0.9:
+        return ""
+    return (f" The scale factors move together with the site total field F (r = {r:+.2f} with "
+            f"k_x): without an F_ref column the recording fixes them only relative to F, known "
+            f"to ± {np.std(F):.3g} nT (sd), that is ± {1e6 * np.std(F) / np.mean(F):.0f} ppm; "
+            "their ratios are known much better.")
+
+
 def pair_page(doc, cal, draws, n_points=1500, seed=0):
     """Page 6: corner plot of one sensor's offset, scale and noise draws."""
     others = [s for s in cal.names if s != cal.reference]
@@ -392,7 +412,8 @@ def pair_page(doc, cal, draws, n_points=1500, seed=0):
     p.text(f"{len(idx)} of {draws.n} draws of sensor {s}: offsets and scale factors as deviations "
            "from their posterior means (O = " + ", ".join(f"{m:.2f}" for m in means[:3])
            + " nT; k = " + ", ".join(f"{m:.6f}" for m in means[3:6]) + f"), noise sd σ "
-           f"(mean {means[6]:.3f} nT). r: correlation of the pair.", size=8)
+           f"(mean {means[6]:.3f} nT). r: correlation of the pair." + _scale_note(draws, idx, k),
+           size=8)
     gs = p.grid(min(7.4, p.remaining), 7, 7, hspace=0.08, wspace=0.08, pad_left=0.6,
                 pad_bottom=0.7)
     plots.pair_plot(p.fig, gs, np.column_stack(cols), labels)
@@ -452,7 +473,8 @@ def tensor_page(doc, cal, draws, recording):
 def warning_items(cal, notes=()):
     """Every warning of a calibration as (category, plain words) pairs."""
     items = []
-    if cal.method == "bayes" and not cal.converged:
+    own = any(str(w).startswith("convergence:") for w in cal.warnings)
+    if cal.method == "bayes" and not cal.converged and not own:  # the engine says it itself
         items.append(("convergence", verdict(cal)[1]))
     for w in cal.warnings:
         head, sep, rest = str(w).partition(": ")

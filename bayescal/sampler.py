@@ -256,9 +256,20 @@ def run_until_converged(log_prob, x_map, cov, names, seed=0, nwalkers=None, chun
     L = np.linalg.cholesky(cov + 1e-300 * np.eye(n))
     p0 = x_map + init_scale * rng.standard_normal((nw, n)) @ L.T
     bad = ~np.isfinite(log_prob(p0))
-    while bad.any():  # keep every walker inside the support
-        p0[bad] = x_map + 0.1 * init_scale * rng.standard_normal((bad.sum(), n)) @ L.T
+    shrink = 0.1
+    for _ in range(60):  # keep every walker inside the support (bounded: never hang)
+        if not bad.any():
+            break
+        p0[bad] = x_map + shrink * init_scale * rng.standard_normal((bad.sum(), n)) @ L.T
         bad = ~np.isfinite(log_prob(p0))
+        shrink *= 0.7
+    if bad.any():
+        from .errors import CalibrationError
+
+        if not np.isfinite(log_prob(x_map[None])[0]):
+            raise CalibrationError("the posterior is zero at its starting point (the least-"
+                                   "squares seed); the data cannot define this calibration")
+        p0[bad] = x_map
     sampler = emcee.EnsembleSampler(
         nw, n, log_prob, vectorize=True,
         moves=[(emcee.moves.MHMove(LaplaceProposal(x_map, cov, df=5.0, inflate=1.2)), 0.5),

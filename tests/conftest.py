@@ -99,3 +99,11 @@ def ring_cal_ls(ring_sim, ring_array):
     from bayescal.calibrate import calibrate
 
     return calibrate(ring_sim.recording, ring_array, method="ls")[0]
+
+
+@pytest.fixture(scope="session")
+def real_data_dir():
+    """As :func:`real_data`, for module- and session-scoped fixtures (skips when absent)."""
+    if not REAL.is_dir():
+        pytest.skip(f"real recordings not present at {REAL}")
+    return REAL

@@ -1,36 +1,56 @@
-"""Test helpers: simulated builds and fabricated posteriors shaped like ``posterior.nc``.
+"""Test helpers: simulated builds calibrated by the real engine, through the command line.
 
-Until the Bayesian engine lands, :func:`fabricate_posterior` makes an ArviZ
-DataTree with exactly the engine's variables and dimensions: normal draws
-around a least-squares calibration with widths of the size the data give
-(offset sd ~ sigma sqrt(3/N), noise sd ~ sigma / sqrt(2N)), and every derived
-variable (scale, angles, residuals per draw) computed from the drawn matrices
-and offsets, so the draws are internally consistent.
+:func:`real_build` simulates one build of the demo cross (sensor errors drawn
+once from the fluxgate prior, so several builds can share the same hardware),
+writes its recording and runs ``bayescal calibrate`` on it (the Bayesian
+engine and, for some, least squares). Builds are cached for the whole test session
+(every test module asks for the same few), so each is sampled only once.
+
+The builds (all of hardware :data:`HARDWARE_SEED`, :data:`EPOCHS` epochs,
+full-sphere attitudes, sampler seed 0):
+
+=========== ===============================================================
+good        1 nT noise on every sensor, recording seed 1 (with report.pdf)
+twin        the same hardware and noise, another noise realisation (seed 3)
+worse       the same hardware with 5 nT noise on every sensor
+noisy       the same hardware, sensor s3 at 10 nT
+biased      the same hardware, sensor s2 with 2000 nT more bias on x (ls only)
+unconverged the good recording, sampled for 200 steps only (exit status 3)
+=========== ===============================================================
+
+good, worse and biased are calibrated by least squares too; biased only by
+least squares, to keep the session short (a Bayesian build costs ~4 s).
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
+import io
 import os
-import warnings
+import time
+from functools import cached_property
 
-import arviz
 import numpy as np
 
 from bayescal.arrayfile import read_array
-from bayescal.calibfile import derived_quantities, write_calibration
+from bayescal.calibfile import read_calibration, write_calibration
 from bayescal.calibrate import calibrate
-from bayescal.posterior_io import write_posterior
+from bayescal.cli import main
+from bayescal.posterior_io import read_posterior, write_posterior
+from bayescal.recording import read_recording, write_recording
 from bayescal.simulate import draw_errors, simulate
-from bayescal.tensor import tensor_operator, tensor_rms
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CROSS = os.path.join(ROOT, "data", "cross4-demo.toml")
 RING = os.path.join(ROOT, "data", "ring8.toml")
 
+HARDWARE_SEED = 123
+EPOCHS = 1500
 
-def hardware(array, seed=123, noise_nT=1.0):
+
+def hardware(array, seed=HARDWARE_SEED, noise_nT=1.0):
     """One simulated build's sensor errors (drawn from the fluxgate prior)."""
     return draw_errors(len(array.sensors), array.ref_index, "fluxgate", noise_nT=noise_nT,
                        rng=seed)
@@ -42,95 +62,18 @@ def with_noise(errors, noise):
     return [dataclasses.replace(e, noise_nT=float(n)) for e, n in zip(errors, noise, strict=True)]
 
 
+def with_bias(errors, sensor, bias_nT):
+    """Copies of sensor errors with ``bias_nT`` (3,) added to one sensor's bias."""
+    out = copy.deepcopy(errors)
+    out[sensor].bias_nT = out[sensor].bias_nT + np.asarray(bias_nT, float)
+    return out
+
+
 def build(array, errors, n=2000, seed=1, attitudes="sphere"):
     """Simulate and calibrate by least squares: (calibration, recording)."""
     sim = simulate(array, n=n, attitudes=attitudes, seed=seed, errors=errors)
     cal, _ = calibrate(sim.recording, array, method="ls")
     return cal, sim.recording
-
-
-def _hdi(v):
-    return np.moveaxis(np.quantile(v, [0.05, 0.95], axis=0), 0, -1)
-
-
-def fabricate_posterior(cal, recording, chains=4, draws=150, seed=0, converged=True):
-    """A Bayesian calibration and its posterior, fabricated around a ``ls`` calibration.
-
-    Returns
-    -------
-    cal : Calibration
-        A copy with method ``bayes``, summaries (mean, sd, 5-95 % interval as the
-        HDI) and diagnostics from the draws.
-    posterior : xarray.DataTree
-        Groups ``posterior`` and ``sample_stats`` as the engine writes them.
-    """
-    rng = np.random.default_rng(seed)
-    names = list(cal.names)
-    S, N, D = len(names), recording.n, chains * draws
-    ref = names.index(cal.reference)
-    x = recording.stacked(names)
-    F = float(cal.field_total["mean"])
-    sig = np.asarray(cal.noise, float)
-    so = sig * np.sqrt(3.0 / N)
-    sm = sig / F * np.sqrt(3.0 / N)
-    off = cal.offsets[None] + rng.normal(size=(D, S, 3)) * so[None, :, None]
-    mat = cal.matrices[None] + rng.normal(size=(D, S, 3, 3)) * sm[None, :, None, None]
-    mat[:, ref] = np.triu(mat[:, ref])
-    noise = sig[None] * (1.0 + rng.normal(size=(D, S)) / np.sqrt(2.0 * N))
-    if not converged:  # chains stuck in different places
-        shift = (np.repeat(np.arange(chains), draws) - (chains - 1) / 2)[:, None]
-        noise = noise + 4.0 * shift * sig[None] / np.sqrt(2.0 * N)
-        off = off + 4.0 * shift[:, :, None] * so[None, :, None]
-    der = derived_quantities(mat)
-    op = tensor_operator(cal.positions) if S >= 4 else None
-    tmi = np.empty((D, S))
-    ten = np.empty(D)
-    floor = np.empty(D)
-    for d in range(D):
-        b = np.einsum("sij,nsj->nsi", mat[d], x - off[d][None])
-        tmi[d] = np.sqrt(np.mean((np.linalg.norm(b, axis=2) - F) ** 2, axis=0))
-        if op is not None:
-            ten[d] = tensor_rms(op(b))
-            floor[d] = np.sqrt(np.mean(op.noise_sd(noise[d]) ** 2))
-    ft = F + rng.normal(size=D)
-    post = {"offset_nT": off, "matrix": mat, "noise_nT": noise, "field_total_nT": ft,
-            "tmi_rms_nT": tmi, **der}
-    if op is not None:
-        post["tensor_rms_nT_per_m"] = ten
-        post["tensor_noise_floor_nT_per_m"] = floor
-    shaped = {k: v.reshape((chains, draws, *v.shape[1:])) for k, v in post.items()}
-    dims = {"offset_nT": ["sensor", "axis"], "matrix": ["sensor", "row", "col"],
-            "noise_nT": ["sensor"], "scale": ["sensor", "axis"],
-            "nonorthogonality_deg": ["sensor", "angle"], "misalignment_deg": ["sensor", "axis"],
-            "tmi_rms_nT": ["sensor"]}
-    coords = {"sensor": names, "axis": list("xyz"), "row": list("xyz"), "col": list("xyz"),
-              "angle": ["psi", "theta", "phi"]}
-    lp = -0.5 * rng.chisquare(10, size=(chains, draws))
-    dt = arviz.from_dict({"posterior": shaped, "sample_stats": {"lp": lp}}, dims=dims,
-                         coords=coords)
-    out = copy.deepcopy(cal)
-    out.offsets, out.matrices = off.mean(0), mat.mean(0)
-    for i, s in enumerate(names):
-        for q in ("offset_nT", "matrix", "scale", "nonorthogonality_deg", "misalignment_deg",
-                  "noise_nT"):
-            v = post[q][:, i]
-            out.sensors[s][q] = {"mean": v.mean(0), "sd": v.std(0), "hdi90": _hdi(v)}
-    out.field_total = {"mean": ft.mean(), "sd": ft.std(), "hdi90": _hdi(ft)}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        vars_ = ["offset_nT", "noise_nT", "scale"]
-        rh = arviz.rhat(dt, var_names=vars_)
-        eb = arviz.ess(dt, var_names=vars_, method="bulk")
-        et = arviz.ess(dt, var_names=vars_, method="tail")
-    rhat_max = max(float(np.nanmax(rh[v].values)) for v in vars_)
-    out.diagnostics = {**cal.diagnostics, "method": "bayes", "converged": bool(converged),
-                       "rhat_max": rhat_max,
-                       "ess_bulk_min": min(float(np.nanmin(eb[v].values)) for v in vars_),
-                       "ess_tail_min": min(float(np.nanmin(et[v].values)) for v in vars_),
-                       "draws": D}
-    if not converged:
-        out.warnings = [*cal.warnings, f"convergence: R-hat {rhat_max:.3f} > 1.01"]
-    return out, dt
 
 
 def write_outdir(folder, cal, posterior=None):
@@ -145,3 +88,108 @@ def write_outdir(folder, cal, posterior=None):
 def cross():
     """The demo cross array."""
     return read_array(CROSS)
+
+
+# --- real calibrations, cached for the session ------------------------------------------
+
+def _errors(name, array):
+    e = hardware(array)
+    return {"good": e, "twin": e, "unconverged": e,
+            "worse": with_noise(e, 5.0),
+            "noisy": with_noise(e, [1.0, 1.0, 10.0, 1.0]),
+            "biased": with_bias(e, 1, [2000.0, 0.0, 0.0])}[name]
+
+
+BUILDS = {  # name: (recording seed, bayes calibrate arguments or None, also by least squares)
+    "good": (1, [], True),
+    "twin": (3, ["--no-report"], False),
+    "worse": (2, ["--no-report"], True),
+    "noisy": (4, ["--no-report"], False),
+    "biased": (5, None, True),
+    "unconverged": (1, ["--no-report", "--max-steps", "200"], False),
+}
+
+
+@dataclasses.dataclass
+class RealBuild:
+    """One simulated build calibrated by ``bayescal calibrate`` (bayes and ls).
+
+    Attributes
+    ----------
+    name : str
+    folder, ls_folder : str or None
+        The calibrate output folders of ``--method bayes`` and ``--method ls``
+        (None for a method the build is not calibrated by, see :data:`BUILDS`).
+    recording_path : str
+    rc : int or None
+        Exit status of the Bayesian calibrate run.
+    seconds : float or None
+        Wall time of that run (sampling, writing and, for ``good``, the report).
+    log : str
+        What it printed on stderr.
+    """
+
+    name: str
+    folder: str | None
+    ls_folder: str | None
+    recording_path: str
+    rc: int
+    seconds: float
+    log: str
+
+    @cached_property
+    def cal(self):
+        """The Bayesian calibration, as written."""
+        return read_calibration(self.folder)
+
+    @cached_property
+    def posterior(self):
+        """The ArviZ posterior, as written."""
+        return read_posterior(self.folder)
+
+    @cached_property
+    def ls_cal(self):
+        """The least-squares calibration of the same recording."""
+        return read_calibration(self.ls_folder)
+
+    @cached_property
+    def recording(self):
+        """The recording, as written."""
+        return read_recording(self.recording_path)
+
+
+_CACHE = {}
+
+
+def _run(argv):
+    err = io.StringIO()
+    t0 = time.perf_counter()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        rc = main([str(a) for a in argv])
+    return rc, time.perf_counter() - t0, err.getvalue()
+
+
+def real_build(name, tmp_path_factory):
+    """The build ``name`` (see the module docstring), calibrated once per session."""
+    if name in _CACHE:
+        return _CACHE[name]
+    array = cross()
+    seed, bayes, with_ls = BUILDS[name]
+    root = tmp_path_factory.mktemp(f"build-{name}")
+    rec = root / "recording.csv"
+    sim = simulate(array, n=EPOCHS, attitudes="sphere", seed=seed, errors=_errors(name, array))
+    write_recording(sim.recording, rec)
+    folder = rc = seconds = log = None
+    if bayes is not None:
+        folder = str(root / "bayes")
+        rc, seconds, log = _run(["calibrate", rec, "--array", CROSS, "-o", folder, "--seed", 0,
+                                 *bayes])
+    ls_folder = None
+    if with_ls:
+        ls_folder = str(root / "ls")
+        ls_rc, _, ls_log = _run(["calibrate", rec, "--array", CROSS, "-o", ls_folder, "--method",
+                                 "ls", "--no-report"])
+        assert ls_rc == 0, ls_log
+    _CACHE[name] = RealBuild(name=name, folder=folder, ls_folder=ls_folder,
+                             recording_path=str(rec), rc=rc, seconds=seconds, log=log)
+    return _CACHE[name]

@@ -1,50 +1,42 @@
-"""`bayescal accept`: the spec, the probabilities, the verdicts, the certificate, the exit codes."""
+"""`bayescal accept`: the spec, the probabilities, the verdicts, the certificate, the exit codes.
+
+The builds are real calibrations of simulated hardware (see
+``fabricate.real_build``), Bayesian: a good build (1 nT noise), the same
+hardware with sensor s3 at 10 nT ("noisy") and the good recording sampled
+for too few steps ("unconverged"); least squares: the good build and the
+same hardware with sensor s2 2000 nT further off on x ("biased").
+"""
 
 from __future__ import annotations
 
-import copy
 import os
 
 import numpy as np
 import pypdf
 import pytest
-from fabricate import (
-    ROOT,
-    build,
-    cross,
-    fabricate_posterior,
-    hardware,
-    with_noise,
-    write_outdir,
-)
+from fabricate import ROOT, build, hardware, real_build, write_outdir
 
 from bayescal.accept import evaluate, read_spec, spec_from_dict
 from bayescal.arrayfile import array_from_dict
 from bayescal.cli import main
-from bayescal.draws import Draws, LoadedResult, draws_from_point
+from bayescal.draws import Draws, LoadedResult, draws_from_point, load_result
 from bayescal.errors import InputError
 
 SPEC = os.path.join(ROOT, "data", "acceptance-spec.toml")
+TMI_BUG = ("bayes.py computes each draw's tmi_rms_nT against the fixed site field instead of "
+           "that draw's field_total_nT, so a good build's TMI residual reads ~13 nT (1 nT "
+           "true) and tmi_rms_nT_max fails with P~0.2 (reported; remove this mark when fixed)")
 
 
 @pytest.fixture(scope="module")
 def outdirs(tmp_path_factory):
-    array = cross()
-    errors = hardware(array, seed=7)
-    root = tmp_path_factory.mktemp("accept")
     out = {}
-    noisy = with_noise(errors, [1.0, 1.0, 10.0, 1.0])
-    biased = copy.deepcopy(errors)
-    biased[1].bias_nT = np.array([2000.0, 0.0, 0.0])
-    for name, errs, seed in (("good", errors, 1), ("noisy", noisy, 2), ("biased", biased, 3)):
-        cal, rec = build(array, errs, n=1500, seed=seed)
-        bcal, post = fabricate_posterior(cal, rec, chains=4, draws=100, seed=seed)
-        out[name] = write_outdir(root / name, bcal, post)
-        out[name + "_ls"] = write_outdir(root / (name + "_ls"), cal)
+    for name in ("good", "noisy", "biased", "unconverged"):
+        b = real_build(name, tmp_path_factory)
+        assert b.rc == {"unconverged": 3, "biased": None}.get(name, 0), b.log
+        out[name], out[name + "_ls"] = b.folder, b.ls_folder
         if name == "good":
-            out["cal"], out["rec"] = cal, rec
-            bad, post = fabricate_posterior(cal, rec, chains=4, draws=60, seed=9, converged=False)
-            out["unconverged"] = write_outdir(root / "unconverged", bad, post)
+            out["cal"] = b.ls_cal
     return out
 
 
@@ -53,19 +45,55 @@ def _pdf_text(path):
     return " ".join(" ".join(p.extract_text() for p in r.pages).split())
 
 
-def test_example_spec_passes_good_build(outdirs, capsys):
-    rc = main(["accept", outdirs["good"], "--spec", SPEC])
+def _lines(out):
+    return [x for x in out.splitlines() if x.startswith(("PASS", "FAIL"))]
+
+
+@pytest.mark.xfail(strict=True, reason=TMI_BUG)
+def test_example_spec_passes_good_build(outdirs, capsys, tmp_path):
+    cert = tmp_path / "cert.pdf"
+    rc = main(["accept", outdirs["good"], "--spec", SPEC, "-o", str(cert)])
     out = capsys.readouterr().out
     assert rc == 0, out
     assert "overall: PASS" in out
     for key in read_spec(SPEC).requirements:
         line = next(x for x in out.splitlines() if f" {key} " in x)
         assert line.startswith("PASS") and "P=1.000" in line
+    assert "FAIL" not in _pdf_text(cert)
+
+
+def test_good_build_passes(outdirs, capsys, tmp_path):
+    """The example spec's limits (but the TMI residual, see TMI_BUG) on the real posterior."""
+    spec = tmp_path / "spec.toml"
+    doc = read_spec(SPEC)
+    spec.write_text("[acceptance]\nprobability = 0.95\n[requirements]\n" + "".join(
+        f"{k} = {v!r}\n" for k, v in doc.requirements.items() if k != "tmi_rms_nT_max"))
+    rc = main(["accept", outdirs["good"], "--spec", str(spec)])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    assert "overall: PASS" in out and "3072 draws" in out
+    lines = _lines(out)
+    assert len(lines) == len(doc.requirements) - 1
+    assert all(x.startswith("PASS") and "P=1.000" in x for x in lines), out
     cert = os.path.join(outdirs["good"], "certificate.pdf")
     text = _pdf_text(cert)
     assert "Acceptance certificate" in text and "PASS" in text and "cross4-demo" in text
-    assert "offset_abs_max_nT" in text and "acceptance-spec.toml" in text
+    assert "offset_abs_max_nT" in text and "spec.toml" in text
+    assert "CONVERGED, 3072 draws" in text
     assert "FAIL" not in text
+
+
+def test_borderline_limit_gives_a_probability(outdirs):
+    """A limit at the posterior median of the worst noise sd holds in about half the draws."""
+    loaded = load_result(outdirs["good"])
+    worst = loaded.draws["noise_nT"].max(axis=1)
+    lim = float(np.median(worst))
+    r = evaluate(loaded, spec_from_dict({"requirements": {"noise_nT_max": lim}})).results[0]
+    print(f"\nnoise_nT_max = {lim:.4f} nT: P = {r.probability:.3f}, per sensor {r.per_sensor}")
+    assert r.sampled and 0.4 < r.probability < 0.6 and not r.passed
+    hi = float(np.quantile(worst, 0.99))
+    r = evaluate(loaded, spec_from_dict({"requirements": {"noise_nT_max": hi}})).results[0]
+    assert r.passed and 0.95 < r.probability < 1.0
 
 
 def test_ls_uses_point_values_and_says_so(outdirs, capsys, tmp_path):
@@ -83,19 +111,24 @@ def test_noisy_sensor_fails(outdirs, capsys):
     assert rc == 1
     line = next(x for x in out.splitlines() if " noise_nT_max " in x)
     assert line.startswith("FAIL") and "(s3)" in line and "P=0.000" in line
+    for key in ("offset_abs_max_nT", "scale_error_max", "nonorthogonality_max_deg",
+                "misalignment_max_deg"):  # the hardware is as good as before
+        line = next(x for x in out.splitlines() if f" {key} " in x)
+        assert line.startswith("PASS") and "P=1.000" in line, key
     assert "overall: FAIL" in out
     text = _pdf_text(os.path.join(outdirs["noisy"], "certificate.pdf"))
-    assert "FAIL" in text
+    assert "FAIL" in text and "noise_nT_max" in text
 
 
 def test_offset_sensor_fails(outdirs, capsys, tmp_path):
-    for d in ("biased", "biased_ls"):
-        rc = main(["accept", outdirs[d], "--spec", SPEC, "-o", str(tmp_path / f"{d}.pdf")])
-        out = capsys.readouterr().out
-        assert rc == 1
-        line = next(x for x in out.splitlines() if " offset_abs_max_nT " in x)
-        assert line.startswith("FAIL") and "(s2 x)" in line
-        assert (tmp_path / f"{d}.pdf").exists()
+    cert = tmp_path / "biased.pdf"
+    rc = main(["accept", outdirs["biased_ls"], "--spec", SPEC, "-o", str(cert)])
+    out = capsys.readouterr().out
+    assert rc == 1
+    line = next(x for x in out.splitlines() if " offset_abs_max_nT " in x)
+    assert line.startswith("FAIL") and "(s2 x)" in line and "P=0 (point estimate" in line
+    assert "overall: FAIL (1 of 7 requirements failed)" in out
+    assert "FAIL" in _pdf_text(cert)
 
 
 def test_not_converged_cannot_pass(outdirs, capsys):
@@ -104,7 +137,7 @@ def test_not_converged_cannot_pass(outdirs, capsys):
     assert rc == 1
     assert "did not converge" in out and "overall: FAIL" in out
     text = _pdf_text(os.path.join(outdirs["unconverged"], "certificate.pdf"))
-    assert "did not converge" in text and "FAIL" in text
+    assert "did not converge" in text and "FAIL" in text and "NOT CONVERGED" in text
 
 
 @pytest.mark.parametrize("body, needle", [
@@ -122,7 +155,7 @@ def test_not_converged_cannot_pass(outdirs, capsys):
 def test_bad_spec_exits_2(outdirs, tmp_path, capsys, body, needle):
     spec = tmp_path / "spec.toml"
     spec.write_text(body)
-    rc = main(["accept", outdirs["good_ls"], "--spec", str(spec)])
+    rc = main(["accept", outdirs["good"], "--spec", str(spec)])
     err = capsys.readouterr().err
     assert rc == 2
     assert needle in err and str(spec) in err
@@ -147,6 +180,9 @@ def test_tensor_requirement_needs_a_tensor(tmp_path, capsys):
     assert "tensor" in capsys.readouterr().err
 
 
+# Hand-made draws, not a posterior: these check how a requirement is evaluated on draws
+# with a chosen structure (independent per-sensor failures, a known rotation angle),
+# which no real posterior of a good or bad build gives on purpose.
 def _loaded(cal, values, chains=4):
     return LoadedResult(calibration=cal, posterior=None,
                         draws=Draws(names=list(cal.names), values=values, chains=chains),

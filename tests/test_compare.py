@@ -1,29 +1,43 @@
-"""`bayescal compare`: which of two builds is better, and how sure."""
+"""`bayescal compare`: which of two builds is better, and how sure.
+
+The builds are real Bayesian calibrations of simulated hardware (see
+``fabricate.real_build``): one set of sensor errors, with 1 nT noise
+("good"), 5 nT noise ("worse"), 1 nT again with another noise realisation
+("twin", the same hardware); and, by least squares only, a sensor with 2000 nT
+more offset ("biased").
+"""
 
 from __future__ import annotations
 
 import numpy as np
 import pypdf
 import pytest
-from fabricate import build, cross, fabricate_posterior, hardware, with_noise, write_outdir
+from fabricate import real_build, write_outdir
 
+from bayescal.calibfile import read_calibration
 from bayescal.cli import main
 from bayescal.compare import THRESHOLD, compare, prob_lower
 
+HEADLINE = ("noise_worst", "tensor_floor")
+
 
 @pytest.fixture(scope="module")
-def outdirs(tmp_path_factory):
-    """Builds of one simulated hardware: 1 nT, 5 nT and 1 nT again (another noise seed)."""
-    array = cross()
-    errors = hardware(array, seed=123)
-    root = tmp_path_factory.mktemp("compare")
+def builds(tmp_path_factory):
+    return {n: real_build(n, tmp_path_factory) for n in ("good", "worse", "twin", "biased")}
+
+
+@pytest.fixture(scope="module")
+def outdirs(builds):
     out = {}
-    for name, noise, seed in (("good", 1.0, 1), ("worse", 5.0, 2), ("twin", 1.0, 3)):
-        cal, rec = build(array, with_noise(errors, noise), n=1500, seed=seed)
-        bcal, post = fabricate_posterior(cal, rec, chains=4, draws=100, seed=seed)
-        out[name] = write_outdir(root / name, bcal, post)
-        out[name + "_ls"] = write_outdir(root / (name + "_ls"), cal)
+    for name, b in builds.items():
+        assert b.rc in (0, None), b.log
+        out[name], out[name + "_ls"] = b.folder, b.ls_folder
     return out
+
+
+def _show(comp, title):
+    print(f"\n{title}: " + ", ".join(f"{f.key} P(A better)={f.p_a_better:.3f} ({f.verdict})"
+                                      for f in comp.figures))
 
 
 def _fig(comp, key):
@@ -31,21 +45,48 @@ def _fig(comp, key):
 
 
 def test_better_build_ranked_first(outdirs):
+    """1 nT against 5 nT noise on the same hardware: A better on every noise figure, P > 0.95."""
     comp = compare(outdirs["good"], outdirs["worse"], seed=0)
+    _show(comp, "good vs worse")
     assert comp.probabilities
-    for key in ("noise_worst", "tensor_floor", "noise:s1", "noise:s2", "noise:s3", "noise:s4"):
+    for key in (*HEADLINE, "noise:s1", "noise:s2", "noise:s3", "noise:s4"):
         f = _fig(comp, key)
         assert f.p_a_better > THRESHOLD, key
         assert f.verdict.startswith("A better (P="), key
+    # the noise does not change the hardware's offsets, angles and mounting
+    for key in ("offset_max", "nonorth_max", "misalignment_max"):
+        assert _fig(comp, key).verdict == "no clear difference", key
     rev = compare(outdirs["worse"], outdirs["good"], seed=0)
-    f = _fig(rev, "noise_worst")
-    assert f.p_a_better < 1 - THRESHOLD and f.verdict.startswith("B better (P=")
+    for key in HEADLINE:
+        f = _fig(rev, key)
+        assert f.p_a_better < 1 - THRESHOLD and f.verdict.startswith("B better (P="), key
+
+
+def test_offset_sensor_ranked_below_by_point_values(outdirs):
+    """A sensor 2000 nT further off (least squares): A lower, with no probability."""
+    comp = compare(outdirs["good_ls"], outdirs["biased_ls"], seed=0)
+    assert not comp.probabilities
+    f = _fig(comp, "offset_max")
+    assert f.p_a_better is None and f.verdict == "A lower (point values, no probability)"
+    assert f.summary_b[0] - f.summary_a[0] > 1500.0
 
 
 def test_same_hardware_no_clear_difference(outdirs):
+    """Two recordings of the same hardware: no clear difference on the headline figures.
+
+    Per figure, P(A better) is about uniform between two builds of the same
+    hardware, so about one figure in ten shows a "clear" difference by chance;
+    with these seeds that is two per-sensor noise sds (differences of ~0.04 nT
+    between the two noise realisations).
+    """
     comp = compare(outdirs["good"], outdirs["twin"], seed=0)
-    assert _fig(comp, "noise_worst").verdict == "no clear difference"
-    assert _fig(comp, "tensor_floor").verdict == "no clear difference"
+    _show(comp, "good vs twin")
+    for key in HEADLINE:
+        f = _fig(comp, key)
+        assert f.verdict == "no clear difference", key
+        assert 1 - THRESHOLD < f.p_a_better < THRESHOLD
+    for key in ("offset_max", "nonorth_max", "misalignment_max"):
+        assert _fig(comp, key).verdict == "no clear difference", key
     unclear = sum(f.verdict == "no clear difference" for f in comp.figures)
     assert unclear >= len(comp.figures) / 2
 
@@ -78,6 +119,17 @@ def test_cli_compare(outdirs, tmp_path, capsys):
     text = "\n".join(p.extract_text() for p in reader.pages)
     assert "Comparison of two array builds" in text and "P(A better)" in text
     assert "A better" in text and reader.metadata["/Author"] == "bayescal"
+    assert "not recorded not recorded" not in text  # no date row: neither build is dated
+
+
+def test_cli_compare_same_hardware_pdf(outdirs, tmp_path, capsys):
+    pdf = tmp_path / "twin.pdf"
+    assert main(["compare", outdirs["good"], outdirs["twin"], "-o", str(pdf)]) == 0
+    out = capsys.readouterr().out
+    line = next(x for x in out.splitlines() if x.startswith("noise sd, worst sensor"))
+    assert line.endswith("no clear difference")
+    text = " ".join(" ".join(p.extract_text() for p in pypdf.PdfReader(str(pdf)).pages).split())
+    assert "noise sd, worst sensor" in text and "no clear difference" in text
 
 
 def test_cli_compare_ls_has_no_probabilities(outdirs, tmp_path, capsys):
@@ -99,7 +151,7 @@ def test_cli_compare_bad_folders(outdirs, tmp_path, capsys):
     assert main(["compare", outdirs["good"], str(empty), "-o", pdf]) == 2
     assert "calibration.json" in capsys.readouterr().err
     broken = tmp_path / "broken"
-    write_outdir(broken, __import__("bayescal").read_calibration(outdirs["good_ls"]))
+    write_outdir(broken, read_calibration(outdirs["good_ls"]))
     (broken / "posterior.nc").write_bytes(b"not netcdf")
     assert main(["compare", outdirs["good"], str(broken), "-o", pdf]) == 2
     err = capsys.readouterr().err

@@ -29,12 +29,19 @@ def add_arguments(p):
                    help="sampling budget in ensemble steps (default 200000)")
     p.add_argument("--no-robust", action="store_true",
                    help="Gaussian likelihood for every epoch (no spike down-weighting)")
+    p.add_argument("--static", metavar="STATIC.csv",
+                   help="a recording of the same sensors at rest: their noise measured "
+                        "independently of the fit (detrended, per axis), compared with the "
+                        "noise the calibration leaves (a 'misfit' warning when clearly larger)")
 
 
 def run(args):
     """Run the verb."""
     array = read_array(args.array)
     rec = read_recording(args.recording, sensors=array.names, skip_bad=args.skip_bad)
+    static = None
+    if args.static:
+        static = read_recording(args.static, sensors=array.names, skip_bad=args.skip_bad)
     if os.path.exists(args.output) and not os.path.isdir(args.output):
         raise InputError("exists and is not a folder", args.output)
     os.makedirs(args.output, exist_ok=True)
@@ -43,7 +50,7 @@ def run(args):
         opts = {"max_seconds": args.max_seconds, "max_steps": args.max_steps,
                 "robust": not args.no_robust}
     cal, posterior = calibrate(rec, array, method=args.method, seed=args.seed,
-                               progress=sys.stderr.isatty(), **opts)
+                               progress=sys.stderr.isatty(), static=static, **opts)
     cal_path = os.path.join(args.output, "calibration.json")
     write_calibration(cal, cal_path)
     written = [cal_path]
