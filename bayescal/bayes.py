@@ -48,6 +48,31 @@ def robust_weights(e2, dof, nu=NU, p=OUTLIER_P, max_fraction=0.2):
     return np.where(e2 > thr, np.minimum(1.0, (nu + dof) / (nu + e2)), 1.0)
 
 
+def _implausible_seed(ls, priors, k=10.0):
+    """True when a least-squares seed lies more than ``k`` prior sds from the prior's centre."""
+    if not (np.all(np.isfinite(ls.offsets)) and np.all(np.isfinite(ls.matrices))
+            and np.all(np.isfinite(ls.noise))):
+        return True
+    for i, p in enumerate(priors):
+        sd_d, sd_o = p.entry_sd()
+        dm = ls.matrices[i] - np.eye(3)
+        off_diag = dm - np.diag(np.diag(dm))
+        if (np.any(np.abs(ls.offsets[i]) > k * p.offset_sd_nT)
+                or np.any(np.abs(np.diag(dm)) > k * sd_d) or np.any(np.abs(off_diag) > k * sd_o)
+                or np.linalg.det(ls.matrices[i]) <= 0):
+            return True
+    return False
+
+
+def _prior_seed(ls, priors):
+    """A seed at the prior's centre (no offset, identity matrices), the noise kept if sane."""
+    S = len(priors)
+    eye = np.repeat(np.eye(3)[None], S, axis=0)
+    noise = np.array([n if np.isfinite(n) and n > 0 else p.noise_median_nT
+                      for n, p in zip(ls.noise, priors, strict=True)])
+    return type(ls)(np.zeros((S, 3)), eye.copy(), eye.copy(), noise)
+
+
 def _phi_scale(mm, sig):
     """Rough posterior sd of log noise sds and F."""
     sc = np.full(mm.ndim, 1.0 / np.sqrt(3.0 * mm.N))
@@ -56,11 +81,14 @@ def _phi_scale(mm, sig):
     return sc
 
 
-def _per_draw_residuals(model, x, F, off, M, sig, positions, mask):
+def _per_draw_residuals(model, x, F, off, M, sig, positions, mask, field=None):
     """Calibrated total-field RMS per sensor, tensor RMS and its noise floor, per draw.
 
     Computed on a fixed subsample of the calibration recording's epochs (at most
-    2000) so the cost does not grow with the recording.
+    2000) so the cost does not grow with the recording. ``field`` (D,) is each
+    draw's own total field when it is sampled: a draw's matrices scale with its
+    field, so its total-field residual is taken against that field, not against
+    the fixed site value (which would add |F_draw - F_site|, ~ the prior sd).
     """
     idx = np.flatnonzero(mask)
     if len(idx) > 2000:
@@ -83,8 +111,8 @@ def _per_draw_residuals(model, x, F, off, M, sig, positions, mask):
         # b[d, s, n] = M[d, s] (x[n, s] - O[d, s]), as batched matrix products
         b = xs_t[None] @ Md.transpose(0, 1, 3, 2) - np.einsum("dsab,dsb->dsa", Md,
                                                               off[sl])[:, :, None, :]
-        tmi[sl] = np.sqrt(np.mean((np.sqrt(np.sum(b * b, axis=3)) - Fs[None, None]) ** 2,
-                                  axis=2))
+        Fd = Fs[None, None] if field is None else field[sl, None, None]
+        tmi[sl] = np.sqrt(np.mean((np.sqrt(np.sum(b * b, axis=3)) - Fd) ** 2, axis=2))
         if op is not None:
             g5 = b.transpose(0, 2, 1, 3).reshape(b.shape[0], n, -1) @ op.matrix.T
             g6 = np.concatenate([g5, -(g5[..., :1] + g5[..., 3:4])], axis=2)
@@ -121,7 +149,7 @@ def _posterior_tree(chains, names, ref, q, lp, attrs):
     coords = {"sensor": list(names), "axis": ["x", "y", "z"], "row": ["x", "y", "z"],
               "col": ["x", "y", "z"], "angle": ["psi", "theta", "phi"]}
     return az.from_dict({"posterior": resh, "sample_stats": {"lp": lp}}, dims=dims,
-                        coords=coords, attrs=attrs)
+                        coords=coords, attrs={"posterior": attrs})
 
 
 def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, robust=True,
@@ -161,6 +189,16 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
     if robust:
         ls_r = calibrate_ls(x, F, ref, names, loss="soft_l1")
         ls = ls_r if np.all(np.isfinite(ls_r.noise)) else ls
+    seed_warn = []
+    if _implausible_seed(ls, priors):
+        # the two-stage fit breaks where the attitudes do not span the sphere (a planar
+        # turn puts the ellipsoid's centre anywhere along the missing axis); the joint
+        # model, linearised about its centre, then converges about a wrong point. Start
+        # from the prior's centre instead and let the re-centring below find the mode.
+        ls = _prior_seed(ls, priors)
+        seed_warn.append("seed: the least-squares calibration is implausible under the prior "
+                         "(the attitudes do not determine it); the posterior was started from "
+                         "the prior's centre instead")
     off = ls.offsets
     M = ls.matrices
     sig = np.maximum(ls.noise, 1e-6 * fprior[0])
@@ -210,7 +248,8 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
     keep = weights >= 0.5
     if keep.sum() < 10:
         keep = np.ones(len(weights), bool)
-    tmi, trms, floor = _per_draw_residuals(base, x, F, off, M, sig, array.positions, keep)
+    tmi, trms, floor = _per_draw_residuals(base, x, F, off, M, sig, array.positions, keep,
+                                           field=Fd if free else None)
     q = {"offset_nT": off, "matrix": M, "noise_nT": sig, "field_total_nT": Fd, **der,
          "tmi_rms_nT": tmi, "tensor_rms_nT_per_m": trms, "tensor_noise_floor_nT_per_m": floor}
     sensors = {}
@@ -234,7 +273,7 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
         "robust": {"enabled": bool(robust), "downweighted_epochs": n_down,
                    "student_t_nu": NU, "outlier_p": OUTLIER_P},
     }
-    warns = []
+    warns = list(seed_warn)
     if n_down:
         warns.append(f"spikes: {n_down} of {len(x)} epochs were down-weighted as outliers "
                      "(robust likelihood); the residuals are computed without them")

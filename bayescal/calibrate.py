@@ -90,10 +90,15 @@ def calibrate_ls(readings, F, ref_index=0, names=None, loss="linear"):
     offsets = np.array([f.offset for f in fits])
     uppers = np.array([f.upper for f in fits])
     b = np.einsum("sij,nsj->nsi", uppers, x - offsets[None])
+    keep = np.ones((x.shape[0], S), bool)
+    if loss != "linear":  # the rotation stage is robust too: without the rejected epochs
+        r = np.abs(np.linalg.norm(b, axis=2) - F[:, None])
+        keep = r <= 5.0 * np.maximum([f.noise for f in fits], 1e-9)[None]
     matrices = uppers.copy()
     for i in range(S):
         if i != ref_index:
-            matrices[i] = procrustes_rotation(b[:, i], b[:, ref_index]) @ uppers[i]
+            w = (keep[:, i] & keep[:, ref_index]).astype(float)
+            matrices[i] = procrustes_rotation(b[:, i], b[:, ref_index], weights=w) @ uppers[i]
     return LSResult(offsets, uppers, matrices, np.array([f.noise for f in fits]))
 
 

@@ -23,9 +23,6 @@ from bayescal.draws import Draws, LoadedResult, draws_from_point, load_result
 from bayescal.errors import InputError
 
 SPEC = os.path.join(ROOT, "data", "acceptance-spec.toml")
-TMI_BUG = ("bayes.py computes each draw's tmi_rms_nT against the fixed site field instead of "
-           "that draw's field_total_nT, so a good build's TMI residual reads ~13 nT (1 nT "
-           "true) and tmi_rms_nT_max fails with P~0.2 (reported; remove this mark when fixed)")
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +46,6 @@ def _lines(out):
     return [x for x in out.splitlines() if x.startswith(("PASS", "FAIL"))]
 
 
-@pytest.mark.xfail(strict=True, reason=TMI_BUG)
 def test_example_spec_passes_good_build(outdirs, capsys, tmp_path):
     cert = tmp_path / "cert.pdf"
     rc = main(["accept", outdirs["good"], "--spec", SPEC, "-o", str(cert)])
@@ -63,7 +59,7 @@ def test_example_spec_passes_good_build(outdirs, capsys, tmp_path):
 
 
 def test_good_build_passes(outdirs, capsys, tmp_path):
-    """The example spec's limits (but the TMI residual, see TMI_BUG) on the real posterior."""
+    """A spec written out requirement by requirement (all but the TMI residual) passes too."""
     spec = tmp_path / "spec.toml"
     doc = read_spec(SPEC)
     spec.write_text("[acceptance]\nprobability = 0.95\n[requirements]\n" + "".join(

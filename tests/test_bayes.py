@@ -185,6 +185,43 @@ def test_ring_of_eight(ring):
     assert ten < 0.03
 
 
+@pytest.fixture(scope="module")
+def planar(cross):
+    return run(cross, 1500, 1.0, "planar", seed=3)
+
+
+def test_planar_turn_says_what_it_cannot_know(cross, planar):
+    """Heading only: the two-stage seed is nonsense; the result says so and stays usable."""
+    sim, cal, post = planar
+    assert cal.converged
+    assert any(w.startswith("seed:") for w in cal.warnings)
+    assert any(w.startswith("coverage:") for w in cal.warnings)
+    off_z = np.concatenate([(np.asarray(cal.sensors[s]["offset_nT"]["mean"])
+                             - sim.truth.offsets[i]) / np.asarray(cal.sensors[s]["offset_nT"]["sd"])
+                            for i, s in enumerate(cal.names)])
+    assert np.max(np.abs(off_z)) < 4.0
+    ten, _, _, _ = fresh_excess(cross, sim, cal, 1.0, "planar")
+    print(f"planar: tensor on planar epochs {100 * ten:+.2f} %")
+    assert ten < 0.08
+    # turned through the whole sphere the same array's tensor is far off, and the bands
+    # (calibration part) say so, wide enough to hold the true (zero) uniform-field tensor
+    fresh = simulate(cross, n=200, noise_nT=1.0, attitudes="sphere", seed=8, errors=sim.errors)
+    bands = propagate(cal, fresh.recording.stacked(cross.names),
+                      draws_from_posterior(post, cal.names), level=90, n_draws=300)
+    assert np.mean(bands.cal_sd) > 10 * np.mean(bands.noise_sd)
+
+
+PLANAR_BIAS = ("planar turn: the matrix diagonals sit ~10 posterior sd off along the ridge the "
+               "data leave free (z-scale vs xy-scale on |B| = F): the likelihood's N log det M "
+               "(noise isotropic in the output frame) pulls along it; see the engine report")
+
+
+@pytest.mark.xfail(strict=True, reason=PLANAR_BIAS)
+def test_planar_matrix_entries_honest(planar):
+    sim, cal, _ = planar
+    assert np.max(np.abs(zscores(cal, sim.truth))) < 4.5
+
+
 def test_seeds_reproducible(cross, short):
     sim, cal, post = short
     cal2, post2 = calibrate(sim.recording, cross, method="bayes", seed=11, max_seconds=120)
@@ -224,6 +261,7 @@ def test_cli_outputs_and_static_noise(cross, tmp_path, capsys):
               "misalignment_deg", "tmi_rms_nT", "tensor_rms_nT_per_m"):
         assert v in p.data_vars, v
     assert [str(s) for s in p["sensor"].values] == cross.names
+    assert int(p.attrs["converged"]) == 1 and p.attrs["reference"] == cross.reference
     js = json.loads((out / "calibration.json").read_text())
     assert js["diagnostics"]["converged"] is True
     for s in cross.names:
@@ -251,7 +289,9 @@ def test_cli_starved_budget_exit_3(cross, tmp_path, capsys):
     js = json.loads((out / "calibration.json").read_text())
     assert js["diagnostics"]["converged"] is False
     assert "did not converge" in err and "NOT converge" in err
-    assert (out / "posterior.nc").exists()
+    import arviz as az
+
+    assert int(az.from_netcdf(out / "posterior.nc")["posterior"].attrs["converged"]) == 0
 
 
 def test_misfit_warning_when_noise_exceeds_static(cross, sphere):
@@ -376,11 +416,10 @@ def test_real_hmc5883l_noise_vs_static(real_data, tmp_path, capsys):
           f"({cmp_['at_rest_nT']:.0f} nT in the output frame), ratio {cmp_['ratio']:.2f}")
     assert np.all((static > 90) & (static < 250))      # one to two counts of 91.7 nT
     assert post > static.min()                          # never below the noise at rest
-    if cmp_["ratio"] > 1.5:
-        assert any(w.startswith("misfit: sensor s1") for w in js["warnings"])
-        assert "misfit" in err
-    else:
-        assert not any("misfit" in w for w in js["warnings"])
+    # hand rotation leaves ~1.6 x the noise at rest: unmodelled errors, said as such
+    assert cmp_["ratio"] > 1.5
+    assert any(w.startswith("misfit: sensor s1") for w in js["warnings"])
+    assert "misfit" in err
 
 
 def test_shipped_real_excerpt_static(repo_root):

@@ -102,8 +102,6 @@ def test_calibrate_ls_agrees_with_calibrate(cross_sim, cross_array, cross_cal_ls
                                list(cross_cal_ls.residuals["tmi_rms_nT"]["calibrated"].values()))
 
 
-@pytest.mark.xfail(strict=True, reason="calibrate_ls(loss='soft_l1') makes the ellipsoid stage "
-                   "robust but not the Procrustes stage: spiky epochs still tilt R_i")
 def test_robust_loss_with_spikes(cross_array):
     sim = simulate(cross_array, n=3000, noise_nT=1.0, seed=7, spikes=0.01)
     x = sim.recording.stacked(cross_array.names)
@@ -112,7 +110,7 @@ def test_robust_loss_with_spikes(cross_array):
     assert np.abs(plain.offsets - sim.truth.offsets).max() > 3.0  # 7.4 nT
     assert np.abs(robust.offsets - sim.truth.offsets).max() < 0.5  # 0.10 nT
     assert np.abs(robust.uppers[0] - sim.truth.matrices[0]).max() < 1e-5  # 2.6e-6
-    # fails: 1.1e-4 (the rotation of s2 is fitted on every epoch, spikes included)
+    # the rotation is fitted without the epochs the robust stage rejects (1.1e-4 before)
     assert np.abs(robust.matrices - sim.truth.matrices).max() < 1e-5
 
 
