@@ -19,7 +19,7 @@ from .marginal import MarginalModel
 from .model import ArrayModel
 from .priors import priors_for
 from .sampler import laplace, run_until_converged
-from .tensor import TENSOR_COLUMNS, tensor_operator
+from .tensor import TENSOR_COLUMNS, tensor_operator_or_none
 
 __all__ = ["robust_weights", "sample_posterior"]
 
@@ -98,10 +98,7 @@ def _per_draw_residuals(model, x, F, off, M, sig, positions, mask, field=None):
     tmi = np.empty((D, model.S))
     trms = np.full(D, np.nan)
     floor = np.full(D, np.nan)
-    try:
-        op = tensor_operator(positions)
-    except Exception:
-        op = None
+    op, _ = tensor_operator_or_none(positions)
     n = len(xs)
     xs_t = np.ascontiguousarray(xs.transpose(1, 0, 2))     # (S, n, 3)
     step = max(1, 200_000 // max(1, n * model.S))    # draws per batch (bounded memory)
@@ -114,13 +111,10 @@ def _per_draw_residuals(model, x, F, off, M, sig, positions, mask, field=None):
         Fd = Fs[None, None] if field is None else field[sl, None, None]
         tmi[sl] = np.sqrt(np.mean((np.sqrt(np.sum(b * b, axis=3)) - Fd) ** 2, axis=2))
         if op is not None:
-            g5 = b.transpose(0, 2, 1, 3).reshape(b.shape[0], n, -1) @ op.matrix.T
-            g6 = np.concatenate([g5, -(g5[..., :1] + g5[..., 3:4])], axis=2)
+            g6 = b.transpose(0, 2, 1, 3).reshape(b.shape[0], n, -1) @ op.matrix6.T
             trms[sl] = np.sqrt(np.mean(g6**2, axis=(1, 2)))
     if op is not None:
-        m6 = np.vstack([op.matrix, -(op.matrix[0] + op.matrix[3])])
-        var_in = np.repeat(sig**2, 3, axis=1)             # (D, 3S)
-        floor = np.sqrt(np.mean(var_in @ (m6**2).T, axis=1))
+        floor = op.noise_floor(sig)
     return tmi, trms, floor
 
 

@@ -23,7 +23,7 @@ from .coverage import coverage_report, unit
 from .ellipsoid import fit_ellipsoid
 from .errors import InputError
 from .misalignment import procrustes_rotation
-from .tensor import tensor_operator, tensor_rms
+from .tensor import tensor_operator_or_none, tensor_rms
 
 __all__ = ["LSResult", "calibrate", "calibrate_ls", "field_for", "misfit_warnings", "residuals",
            "static_noise"]
@@ -121,13 +121,6 @@ def residuals(readings, offsets, matrices, F, positions=None, tensor_op=None):
         out["tensor_rms_nT_per_m"] = {"raw": tensor_rms(tensor_op(x)),
                                       "calibrated": tensor_rms(tensor_op(b))}
     return out
-
-
-def _maybe_tensor_op(positions):
-    try:
-        return tensor_operator(positions)
-    except InputError:
-        return None
 
 
 def coverage_warnings(readings, offsets, uppers, names):
@@ -304,7 +297,7 @@ def _calibrate(recording, array, method="bayes", seed=0, progress=False, **bayes
     ref = array.ref_index
     ls = calibrate_ls(x, F, ref, names)
     cov, warns = coverage_warnings(x, ls.offsets, ls.uppers, names)
-    op = _maybe_tensor_op(array.positions)
+    op, _ = tensor_operator_or_none(array.positions)
     posterior = None
     if method == "ls":
         cal = Calibration.from_point(array.name, array.reference, names, array.positions,
@@ -324,8 +317,7 @@ def _calibrate(recording, array, method="bayes", seed=0, progress=False, **bayes
                                     for k, v in res["tmi_rms_nT"].items()}}
     if op is not None:
         cal.residuals["tensor_rms_nT_per_m"] = res["tensor_rms_nT_per_m"]
-        sd = op.noise_sd(cal.noise)
-        cal.residuals["tensor_noise_floor_nT_per_m"] = float(np.sqrt(np.mean(sd**2)))
+        cal.residuals["tensor_noise_floor_nT_per_m"] = float(op.noise_floor(cal.noise))
         cal.residuals["tensor_method"] = op.method
     diag.update({"seconds": round(time.perf_counter() - t0, 3), "epochs": int(recording.n),
                  "field_source": fsrc, "coverage": cov})

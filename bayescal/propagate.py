@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
-from .tensor import TENSOR_COLUMNS, tensor_columns, tensor_operator
+from .tensor import TENSOR_COLUMNS, six_elements, tensor_columns, tensor_operator
 
 __all__ = ["TensorBands", "propagate"]
 
@@ -65,10 +65,6 @@ class TensorBands:
                 out[f"{c}_cal_sd"] = self.cal_sd[:, j]
             out[f"{c}_noise_sd"] = np.full(len(self.lo), self.noise_sd[j])
         return out
-
-
-def _six(g5):
-    return np.concatenate([g5, -(g5[..., :1] + g5[..., 3:4])], axis=-1)
 
 
 def propagate(cal, readings, draws=None, level=90.0, n_draws=400, seed=0, chunk=2000):
@@ -125,10 +121,10 @@ def propagate(cal, readings, draws=None, level=90.0, n_draws=400, seed=0, chunk=
         xs = x[s0:s0 + chunk]
         b = np.einsum("dsab,dnsb->dnsa", M, xs[None] - O[:, None])
         g5 = b.reshape(D, len(xs), -1) @ T.T           # (D, n, 5)
-        g6 = _six(g5)
+        g6 = six_elements(g5)
         cal_sd[s0:s0 + chunk] = g6.std(axis=0, ddof=1)
         e5 = rng.standard_normal(g5.shape) @ L5.T
-        tot = _six(g5 + e5)
+        tot = six_elements(g5 + e5)
         lo[s0:s0 + chunk] = np.quantile(tot, q, axis=0)
         hi[s0:s0 + chunk] = np.quantile(tot, 1.0 - q, axis=0)
     return TensorBands(fields, tensor, lo, hi, cal_sd, noise_sd, level, D, op.method)

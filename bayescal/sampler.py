@@ -182,21 +182,6 @@ class LaplaceProposal:
         return new, self.log_q(coords) - self.log_q(new)
 
 
-class RandomWalkProposal:
-    """A Gaussian random-walk proposal with a fixed covariance, for ``emcee.moves.MHMove``.
-
-    (emcee's ``GaussianMove`` factorises its covariance on every call; this
-    one does it once.)
-    """
-
-    def __init__(self, cov, scale=None):
-        n = len(cov)
-        self.L = np.linalg.cholesky(np.asarray(cov, float)) * (scale or 2.38 / np.sqrt(n))
-
-    def __call__(self, coords, random):
-        return coords + random.randn(*coords.shape) @ self.L.T, np.zeros(len(coords))
-
-
 def _diagnostics(draws):
     """R-hat, bulk and tail ESS and relative MCSE per parameter (NaN for constants)."""
     import arviz as az

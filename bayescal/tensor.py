@@ -16,8 +16,10 @@ __all__ = [
     "TENSOR_COLUMNS",
     "TensorOperator",
     "cross_layout",
+    "six_elements",
     "tensor_columns",
     "tensor_operator",
+    "tensor_operator_or_none",
     "tensor_rms",
 ]
 
@@ -71,11 +73,25 @@ class TensorOperator:
         g5 = f.reshape((*f.shape[:-2], -1)) @ self.matrix.T
         return _full(g5)
 
+    @property
+    def matrix6(self):
+        """The map (6, 3S) to the six elements of :data:`TENSOR_COLUMNS`."""
+        return six_elements(self.matrix.T).T
+
     def noise_sd(self, noise):
-        """Per-element sd (6,) of the tensor from white noise of sd ``noise`` (S,) per axis."""
-        var_in = np.repeat(np.asarray(noise, float) ** 2, 3)
-        m6 = np.vstack([self.matrix, -(self.matrix[0] + self.matrix[3])])
-        return np.sqrt(m6**2 @ var_in)
+        """Per-element sd (..., 6) of the tensor from white noise of sd ``noise`` (..., S)."""
+        var_in = np.repeat(np.asarray(noise, float) ** 2, 3, axis=-1)
+        return np.sqrt(var_in @ (self.matrix6**2).T)
+
+    def noise_floor(self, noise):
+        """RMS over the six elements of :meth:`noise_sd` (the uniform-field tensor floor)."""
+        return np.sqrt(np.mean(self.noise_sd(noise) ** 2, axis=-1))
+
+
+def six_elements(g5):
+    """The six elements (..., 6) of :data:`TENSOR_COLUMNS` from the five unknowns (..., 5)."""
+    g5 = np.asarray(g5, float)
+    return np.concatenate([g5, -(g5[..., :1] + g5[..., 3:4])], axis=-1)
 
 
 def _full(g5):
@@ -129,6 +145,21 @@ def tensor_operator(positions, method="auto"):
     if np.linalg.matrix_rank(A, tol=1e-9 * np.abs(A).max()) < 8:
         raise InputError("the gradient tensor needs at least 4 sensors not all on one line")
     return TensorOperator(np.linalg.pinv(A)[3:], "lsq")
+
+
+def tensor_operator_or_none(positions):
+    """:func:`tensor_operator`, or ``(None, reason)`` when the geometry gives no tensor.
+
+    Returns
+    -------
+    op : TensorOperator or None
+    reason : str or None
+        Why there is no tensor.
+    """
+    try:
+        return tensor_operator(positions), None
+    except InputError as exc:
+        return None, str(exc)
 
 
 def tensor_columns(G):

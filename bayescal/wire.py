@@ -32,6 +32,7 @@ import re
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
+from .arrayfile import ACQUISITION_KEYS
 from .errors import InputError
 
 __all__ = [
@@ -54,7 +55,6 @@ MAX_LINE_BYTES = 4096
 _AXES = ("x", "y", "z")
 _SEP = re.compile(r"[ \t]*,[ \t]*|[ \t]+")
 _EOL = re.compile(rb"[\r\n]+")
-_ACQ_KEYS = ("columns", "scale_nT")
 SKIP = "-"
 
 #: The rejection codes and what they mean (the side log and the summary use the codes).
@@ -225,10 +225,10 @@ def validate_acquisition(table, sensors, path=None):
         return default_layout(sensors)
     if not isinstance(table, dict):
         raise InputError("[acquisition] must be a table", path)
-    extra = sorted(set(table) - set(_ACQ_KEYS))
+    extra = sorted(set(table) - ACQUISITION_KEYS)
     if extra:
         raise InputError(f"unknown key {extra[0]!r} in [acquisition] "
-                         f"(allowed: {', '.join(_ACQ_KEYS)})", path)
+                         f"(allowed: {', '.join(sorted(ACQUISITION_KEYS))})", path)
     scale = table.get("scale_nT", 1.0)
     if (isinstance(scale, bool) or not isinstance(scale, int | float)
             or not math.isfinite(scale) or scale <= 0):

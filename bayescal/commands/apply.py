@@ -26,7 +26,7 @@ def run(args):
     from ..draws import draws_from_posterior
     from ..posterior_io import read_posterior
     from ..propagate import propagate
-    from ..tensor import tensor_operator
+    from ..tensor import tensor_operator_or_none
 
     if not 0 < args.level < 100:
         raise InputError(f"--level must be between 0 and 100, got {args.level:g}")
@@ -45,12 +45,10 @@ def run(args):
               file=sys.stderr)
         meta["calibration-converged"] = "false"
     extra = dict(rec.extra)
-    try:
-        tensor_operator(cal.positions)
-        has_tensor = True
-    except InputError as exc:
-        has_tensor = False
-        print(f"note: no tensor columns: {exc}", file=sys.stderr)
+    op, why = tensor_operator_or_none(cal.positions)
+    has_tensor = op is not None
+    if not has_tensor:
+        print(f"note: no tensor columns: {why}", file=sys.stderr)
     fields = cal.correct(x)
     if has_tensor:
         posterior = read_posterior(cal.path or args.calibration)
