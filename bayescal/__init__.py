@@ -1,18 +1,35 @@
-"""bayescal: Bayesian calibration of magnetic gradient tensor systems."""
+"""bayescal: Bayesian calibration of magnetic gradient tensor systems.
 
-__version__ = "0.1.0"
+The public API, in the order of the data flow::
 
-from .arrayfile import ArrayConfig, read_array
-from .calibfile import Calibration, read_calibration, write_calibration
-from .errors import (
+    rec = bayescal.read_recording("rec.csv")
+    array = bayescal.read_array("array.toml")
+    run = bayescal.calibrate(rec, array)          # a CalibrationRun
+    bayescal.write_calibration(run.calibration, "cal/calibration.json")
+    bands = bayescal.propagate(draws, readings, tensor_operator(positions))
+
+Everything else is reachable through the sub-packages: :mod:`bayescal.io`
+(file formats), :mod:`bayescal.calib` (numerics), :mod:`bayescal.bayes` (the
+engine), :mod:`bayescal.report`, :mod:`bayescal.qa`, :mod:`bayescal.acquire`.
+"""
+
+from bayescal._version import __version__
+from bayescal.calib.propagate import propagate
+from bayescal.calib.result import Calibration
+from bayescal.calib.tensor import tensor_operator
+from bayescal.calib.twostage import calibrate_ls
+from bayescal.errors import (
     AcquisitionError,
     BayescalError,
     CalibrationError,
     InputError,
     MissingDependencyError,
 )
-from .recording import Recording, read_recording, write_recording
-from .simulate import simulate
+from bayescal.io.arrayfile import ArrayConfig, read_array
+from bayescal.io.calibfile import read_calibration, write_calibration
+from bayescal.io.recording import Recording, read_recording, write_recording
+from bayescal.pipeline import CalibrationRun, calibrate
+from bayescal.simulate import simulate
 
 __all__ = [
     "AcquisitionError",
@@ -20,6 +37,7 @@ __all__ = [
     "BayescalError",
     "Calibration",
     "CalibrationError",
+    "CalibrationRun",
     "InputError",
     "MissingDependencyError",
     "Recording",

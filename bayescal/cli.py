@@ -14,8 +14,8 @@ import importlib
 import os
 import sys
 
-from . import __version__
-from .errors import BayescalError
+from bayescal._version import __version__
+from bayescal.errors import BayescalError
 
 __all__ = ["INTERNAL_ERROR", "main"]
 

@@ -16,11 +16,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .calibfile import Calibration
-from .errors import InputError
-from .geometry import c_no, rotation_matrix, split_rotation_upper
-from .priors import priors_for
-from .recording import Recording
+from bayescal.bayes.priors import priors_for
+from bayescal.calib.geometry import c_no, rotation_matrix, split_rotation_upper
+from bayescal.calib.result import Calibration
+from bayescal.errors import InputError
+from bayescal.io.recording import Recording
 
 __all__ = [
     "ATTITUDES",

@@ -31,9 +31,9 @@ from pathlib import Path
 import numpy as np
 import serial
 
-from bayescal.acquire import acquire
-from bayescal.arrayfile import read_array
-from bayescal.recording import read_recording
+from bayescal.acquire.session import acquire
+from bayescal.io.arrayfile import read_array
+from bayescal.io.recording import read_recording
 
 ROOT = Path(__file__).resolve().parent.parent
 ARRAY = ROOT / "data" / "cross4-demo.toml"

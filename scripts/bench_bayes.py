@@ -50,11 +50,11 @@ import numpy as np  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-import bayescal.bayes as bayes  # noqa: E402
-from bayescal.arrayfile import read_array  # noqa: E402
-from bayescal.calibrate import calibrate, single_thread_blas  # noqa: E402
-from bayescal.marginal import MarginalModel  # noqa: E402
-from bayescal.model import ArrayModel  # noqa: E402
+import bayescal.bayes.engine as bayes  # noqa: E402
+from bayescal.bayes.marginal import MarginalModel  # noqa: E402
+from bayescal.bayes.model import ArrayModel  # noqa: E402
+from bayescal.io.arrayfile import read_array  # noqa: E402
+from bayescal.pipeline import calibrate, single_thread_blas  # noqa: E402
 from bayescal.simulate import simulate  # noqa: E402
 
 __import__("arviz")  # warm the import

@@ -29,9 +29,10 @@ import time
 
 import numpy as np
 
-from bayescal.arrayfile import read_array
-from bayescal.calibrate import calibrate, calibrate_ls, field_for
-from bayescal.recording import read_recording, write_recording
+from bayescal.calib.twostage import calibrate_ls
+from bayescal.io.arrayfile import read_array
+from bayescal.io.recording import read_recording, write_recording
+from bayescal.pipeline import calibrate, field_for
 from bayescal.simulate import simulate
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

@@ -17,8 +17,8 @@ import time
 
 import numpy as np
 
-from bayescal.arrayfile import read_array
-from bayescal.recording import read_recording, write_recording
+from bayescal.io.arrayfile import read_array
+from bayescal.io.recording import read_recording, write_recording
 from bayescal.simulate import simulate
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

@@ -24,9 +24,9 @@ matplotlib.use("Agg")
 
 import pypdf
 
-from bayescal.arrayfile import read_array
-from bayescal.calibrate import calibrate
-from bayescal.report import write_report
+from bayescal.io.arrayfile import read_array
+from bayescal.pipeline import calibrate
+from bayescal.report.calibration import write_report
 from bayescal.simulate import simulate
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

@@ -42,8 +42,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from bayescal.arrayfile import read_array
-from bayescal.priors import priors_for
+from bayescal.bayes.priors import priors_for
+from bayescal.io.arrayfile import read_array
 from bayescal.simulate import attitude_sequence, draw_errors
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -51,14 +51,14 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from bayescal.arrayfile import read_array  # noqa: E402
-from bayescal.calibfile import read_calibration, write_calibration  # noqa: E402
-from bayescal.calibrate import calibrate  # noqa: E402
-from bayescal.draws import draws_from_posterior  # noqa: E402
-from bayescal.priors import priors_for  # noqa: E402
-from bayescal.propagate import propagate  # noqa: E402
+from bayescal.bayes.priors import priors_for  # noqa: E402
+from bayescal.calib.propagate import propagate  # noqa: E402
+from bayescal.calib.tensor import tensor_columns, tensor_operator  # noqa: E402
+from bayescal.io.arrayfile import read_array  # noqa: E402
+from bayescal.io.calibfile import read_calibration, write_calibration  # noqa: E402
+from bayescal.io.draws import draws_from_posterior  # noqa: E402
+from bayescal.pipeline import calibrate  # noqa: E402
 from bayescal.simulate import draw_errors, simulate  # noqa: E402
-from bayescal.tensor import tensor_columns, tensor_operator  # noqa: E402
 
 SCENARIOS = [("sphere", 30.0), ("tilt30", 30.0), ("tilt30", 15.0)]
 LENGTHS = [600, 1500, 3000]

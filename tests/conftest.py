@@ -52,7 +52,7 @@ SIM_NOISE_NT = 1.0  #: their white noise per axis (nT)
 @pytest.fixture(scope="session")
 def cross_array():
     """The seed paper's planar cross, ``data/cross4-demo.toml`` (+-0.1 m, reference s1)."""
-    from bayescal.arrayfile import read_array
+    from bayescal.io.arrayfile import read_array
 
     return read_array(REPO / "data" / "cross4-demo.toml")
 
@@ -60,7 +60,7 @@ def cross_array():
 @pytest.fixture(scope="session")
 def ring_array():
     """Eight sensors on a ring of radius 0.15 m, ``data/ring8.toml`` (reference r1)."""
-    from bayescal.arrayfile import read_array
+    from bayescal.io.arrayfile import read_array
 
     return read_array(REPO / "data" / "ring8.toml")
 
@@ -88,17 +88,17 @@ def ring_sim(ring_array):
 @pytest.fixture(scope="session")
 def cross_cal_ls(cross_sim, cross_array):
     """``calibrate(cross_sim.recording, cross_array, method="ls")``: a Calibration."""
-    from bayescal.calibrate import calibrate
+    from bayescal.pipeline import calibrate
 
-    return calibrate(cross_sim.recording, cross_array, method="ls")[0]
+    return calibrate(cross_sim.recording, cross_array, method="ls").calibration
 
 
 @pytest.fixture(scope="session")
 def ring_cal_ls(ring_sim, ring_array):
     """``calibrate(ring_sim.recording, ring_array, method="ls")``: a Calibration."""
-    from bayescal.calibrate import calibrate
+    from bayescal.pipeline import calibrate
 
-    return calibrate(ring_sim.recording, ring_array, method="ls")[0]
+    return calibrate(ring_sim.recording, ring_array, method="ls").calibration
 
 
 @pytest.fixture(scope="session")

@@ -34,12 +34,12 @@ from functools import cached_property
 
 import numpy as np
 
-from bayescal.arrayfile import read_array
-from bayescal.calibfile import read_calibration, write_calibration
-from bayescal.calibrate import calibrate
 from bayescal.cli import main
-from bayescal.posterior_io import read_posterior, write_posterior
-from bayescal.recording import read_recording, write_recording
+from bayescal.io.arrayfile import read_array
+from bayescal.io.calibfile import read_calibration, write_calibration
+from bayescal.io.posterior import read_posterior, write_posterior
+from bayescal.io.recording import read_recording, write_recording
+from bayescal.pipeline import calibrate
 from bayescal.simulate import draw_errors, simulate
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import os
 
-from ..accept import evaluate, format_acceptance, read_spec
-from ..draws import load_result
-from ..errors import InputError
+from bayescal.errors import InputError
+from bayescal.io.draws import load_result
+from bayescal.qa.accept import evaluate, format_acceptance, read_spec
 
 
 def add_arguments(p):
@@ -25,7 +25,7 @@ def add_arguments(p):
 
 def run(args):
     """Run the verb."""
-    from ..certificate import write_certificate
+    from bayescal.report.certificate import write_certificate
 
     spec = read_spec(args.spec)
     loaded = load_result(args.outdir)

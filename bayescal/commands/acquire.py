@@ -13,9 +13,9 @@ from __future__ import annotations
 import signal
 import sys
 
-from ..acquire import MAX_T_LEAD_S, NO_DATA_EXIT, StopFlag, acquire
-from ..arrayfile import read_array
-from ..errors import InputError
+from bayescal.acquire.session import MAX_T_LEAD_S, NO_DATA_EXIT, StopFlag, acquire
+from bayescal.errors import InputError
+from bayescal.io.arrayfile import read_array
 
 
 def add_arguments(p):

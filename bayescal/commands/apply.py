@@ -5,9 +5,9 @@ from __future__ import annotations
 import os
 import sys
 
-from ..calibfile import read_calibration
-from ..errors import InputError
-from ..recording import Recording, read_recording, write_recording
+from bayescal.errors import InputError
+from bayescal.io.calibfile import read_calibration
+from bayescal.io.recording import Recording, read_recording, write_recording
 
 
 def add_arguments(p):
@@ -23,10 +23,10 @@ def add_arguments(p):
 
 def run(args):
     """Run the verb."""
-    from ..draws import draws_from_posterior
-    from ..posterior_io import read_posterior
-    from ..propagate import propagate
-    from ..tensor import tensor_operator_or_none
+    from bayescal.calib.propagate import propagate
+    from bayescal.calib.tensor import tensor_operator_or_none
+    from bayescal.io.draws import draws_from_posterior
+    from bayescal.io.posterior import read_posterior
 
     if not 0 < args.level < 100:
         raise InputError(f"--level must be between 0 and 100, got {args.level:g}")

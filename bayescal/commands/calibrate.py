@@ -5,11 +5,11 @@ from __future__ import annotations
 import os
 import sys
 
-from ..arrayfile import read_array
-from ..calibfile import write_calibration
-from ..calibrate import calibrate
-from ..errors import InputError
-from ..recording import read_recording
+from bayescal.errors import InputError
+from bayescal.io.arrayfile import read_array
+from bayescal.io.calibfile import write_calibration
+from bayescal.io.recording import read_recording
+from bayescal.pipeline import calibrate
 
 
 def add_arguments(p):
@@ -55,13 +55,13 @@ def run(args):
     write_calibration(cal, cal_path)
     written = [cal_path]
     if posterior is not None:
-        from ..posterior_io import write_posterior
+        from bayescal.io.posterior import write_posterior
 
         post_path = os.path.join(args.output, "posterior.nc")
         write_posterior(posterior, post_path)
         written.append(post_path)
     if not args.no_report:
-        from ..report import write_report
+        from bayescal.report.calibration import write_report
 
         rep_path = os.path.join(args.output, "report.pdf")
         write_report(rep_path, cal, posterior=posterior, recording=rec, array=array)

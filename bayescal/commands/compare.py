@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import os
 
-from ..compare import compare, format_comparison
-from ..errors import InputError
+from bayescal.errors import InputError
+from bayescal.qa.compare import compare, format_comparison
 
 
 def add_arguments(p):
@@ -25,7 +25,7 @@ def add_arguments(p):
 
 def run(args):
     """Run the verb."""
-    from ..comparepdf import write_comparison_pdf
+    from bayescal.report.comparison import write_comparison_pdf
 
     out_dir = os.path.dirname(os.path.abspath(args.output))
     if not os.path.isdir(out_dir):

@@ -10,10 +10,10 @@ from __future__ import annotations
 import os
 import sys
 
-from ..arrayfile import read_array
-from ..convert import PRESETS, UNITS, array_toml, convert_file
-from ..errors import InputError
-from ..recording import write_recording
+from bayescal.errors import InputError
+from bayescal.io.arrayfile import read_array
+from bayescal.io.convert import PRESETS, UNITS, array_toml, convert_file
+from bayescal.io.recording import write_recording
 
 
 def add_arguments(p):

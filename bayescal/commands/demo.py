@@ -7,31 +7,14 @@ import sys
 
 import numpy as np
 
-DEMO_ARRAY = """\
-# The seed paper's planar cross: four fluxgates at +-10 cm on x and y.
-name = "cross4-demo"
-reference = "s1"
-sensor_type = "fluxgate"
-
-[field]
-total_nT = 54000.0
-sd_nT = 20.0
-inclination_deg = 60.0
-
-[[sensors]]
-name = "s1"
-position_m = [0.1, 0.0, 0.0]
-[[sensors]]
-name = "s2"
-position_m = [0.0, 0.1, 0.0]
-[[sensors]]
-name = "s3"
-position_m = [-0.1, 0.0, 0.0]
-[[sensors]]
-name = "s4"
-position_m = [0.0, -0.1, 0.0]
-"""
 DIPOLE = {"position_m": [0.0, 3.0, -1.5], "moment_Am2": [0.0, 0.0, 500.0]}
+
+
+def demo_array_text():
+    """The demo array file (the seed paper's cross), shipped as package data."""
+    from importlib.resources import files
+
+    return files("bayescal.data").joinpath("cross4-demo.toml").read_text(encoding="utf-8")
 
 
 def _args(module, argv):
@@ -54,10 +37,11 @@ def add_arguments(p):
 
 def run(args):
     """Run the verb."""
-    from ..arrayfile import read_array
-    from ..calibfile import write_calibration
-    from ..recording import read_recording, write_recording
-    from ..simulate import simulate
+    from bayescal.io.arrayfile import read_array
+    from bayescal.io.calibfile import write_calibration
+    from bayescal.io.recording import read_recording, write_recording
+    from bayescal.simulate import simulate
+
     from . import apply as apply_cmd
     from . import calibrate as calibrate_cmd
 
@@ -65,7 +49,7 @@ def run(args):
     os.makedirs(out, exist_ok=True)
     arr_path = os.path.join(out, "cross4-demo.toml")
     with open(arr_path, "w", encoding="utf-8") as fh:
-        fh.write(DEMO_ARRAY)
+        fh.write(demo_array_text())
     array = read_array(arr_path)
     say = lambda m: print(m, file=sys.stderr)  # noqa: E731
     sim = simulate(array, n=args.n, noise_nT=args.noise_nT, attitudes="sphere", seed=args.seed)
@@ -83,7 +67,7 @@ def run(args):
     apply_cmd.run(_args(apply_cmd, [os.path.join(out, "calibration.json"), survey_path,
                                     "-o", corrected, "--seed", str(args.seed)]))
     res = read_recording(corrected)
-    from ..calibfile import read_calibration
+    from bayescal.io.calibfile import read_calibration
 
     cal = read_calibration(os.path.join(out, "calibration.json"))
     err_o = np.abs(cal.offsets - sim.truth.offsets).max()

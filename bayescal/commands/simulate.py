@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import sys
 
-from ..arrayfile import read_array
-from ..calibfile import write_calibration
-from ..errors import InputError
-from ..recording import write_recording
-from ..simulate import ATTITUDES, simulate
+from bayescal.errors import InputError
+from bayescal.io.arrayfile import read_array
+from bayescal.io.calibfile import write_calibration
+from bayescal.io.recording import write_recording
+from bayescal.simulate import ATTITUDES, simulate
 
 
 def _vec3(text, what):

@@ -1,0 +1,2 @@
+"""The Bayesian engine: the array model and its likelihood, priors, the sampler,
+and :func:`~bayescal.bayes.engine.sample_posterior`, which the pipeline calls."""

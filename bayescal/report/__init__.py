@@ -1,0 +1,2 @@
+"""PDF output: page layout, plots, the calibration report, the acceptance
+certificate and the comparison of two builds."""

@@ -1,0 +1,198 @@
+"""The calibration report PDF: pages, text, metadata, reproducibility, odd arrays.
+
+The Bayesian reports come from real calibrations (``bayescal calibrate`` on
+simulated builds, see ``fabricate.real_build``); the least-squares ones from
+the same recordings.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import numpy as np
+import pypdf
+import pytest
+from fabricate import RING, build, cross, hardware, real_build
+
+from bayescal.io.arrayfile import array_from_dict, read_array
+from bayescal.report.calibration import write_report
+from bayescal.report.data import report_date
+
+REPORT_SECONDS_MAX = 10.0  # the issue's goal for a 4-sensor calibration
+
+
+def _text(path):
+    reader = pypdf.PdfReader(str(path))
+    return reader, [p.extract_text() for p in reader.pages]
+
+
+@pytest.fixture(scope="module")
+def array():
+    return cross()
+
+
+@pytest.fixture(scope="module")
+def good(tmp_path_factory):
+    """A good build, calibrated by ``bayescal calibrate`` with its report.pdf."""
+    return real_build("good", tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def ls_pdf(tmp_path_factory, array, good):
+    path = tmp_path_factory.mktemp("ls") / "report.pdf"
+    write_report(path, good.ls_cal, None, good.recording, array)
+    return _text(path)
+
+
+@pytest.fixture(scope="module")
+def bayes_pdf(good):
+    """The report.pdf that ``bayescal calibrate`` wrote."""
+    assert good.rc == 0, good.log
+    return _text(f"{good.folder}/report.pdf")
+
+
+def test_ls_report_has_every_page(ls_pdf, good):
+    _reader, pages = ls_pdf
+    cal = good.ls_cal
+    assert len(pages) >= 6
+    text = "\n".join(pages)
+    for want in ("Calibration report", "NOT SAMPLED", "Attitude coverage", "Sensor parameters",
+                 "Total-field residual", "Convergence", "No sampling was done", "Posterior pairs",
+                 "Gradient tensor over the recording", "Warnings", "offset (nT)",
+                 "non-orthogonality (deg)", "misalignment (deg)", "noise sd (nT)", "90 % HDI"):
+        assert want in text, want
+    for s in cal.names:
+        assert f"Sensor {s}" in text
+    assert "–" in pages[2]  # sd and HDI absent for least squares
+    assert "CONVERGED" not in pages[0]
+
+
+def test_ls_report_headline_numbers(ls_pdf, good):
+    _, pages = ls_pdf
+    cal = good.ls_cal
+    tcal = cal.residuals["tensor_rms_nT_per_m"]["calibrated"]
+    floor = cal.residuals["tensor_noise_floor_nT_per_m"]
+    assert f"{tcal:.2f}" in pages[0] and f"{floor:.2f}" in pages[0]
+    for s in cal.names:
+        assert f"{cal.residuals['tmi_rms_nT']['calibrated'][s]:.3f}" in pages[0]
+
+
+def test_report_metadata_fixed(ls_pdf):
+    reader, pages = ls_pdf
+    md = reader.metadata
+    assert md["/Author"] == "bayescal"
+    assert "cross4-demo" in md["/Title"]
+    assert md["/Subject"]
+    assert md["/CreationDate"].startswith("D:2000")  # no date recorded: a fixed one
+    # no date recorded: no "date" row on the summary, only the running header says so
+    assert "not recorded in the calibration" not in pages[0]
+    assert "date not recorded" in pages[0]
+    box = reader.pages[0].mediabox
+    assert abs(float(box.width) - 595.4) < 1 and abs(float(box.height) - 841.7) < 1  # A4
+
+
+def test_bayes_report(bayes_pdf, good):
+    """The real engine's report: sensors, parameter tables with HDIs, verdict, convergence."""
+    _reader, pages = bayes_pdf
+    cal = good.cal
+    assert cal.method == "bayes" and cal.converged
+    assert len(pages) >= 8
+    text = "\n".join(pages)
+    assert "CONVERGED" in pages[0] and "NOT CONVERGED" not in pages[0]
+    assert f"R-hat max {cal.diagnostics['rhat_max']:.4f}" in pages[0]
+    assert "not recorded in the calibration" not in pages[0]
+    assert "total field from the array file's site value" in pages[0]
+    for s in cal.names:
+        assert f"Sensor {s}" in text
+        assert f"{cal.residuals['tmi_rms_nT']['calibrated'][s]:.3f}" in pages[0]
+    assert "Sensor s1 (reference)" in text
+    assert "R-hat" in text and "bulk ESS" in text and "0 row(s) flagged" in text
+    assert "traces and ranks" in text
+    assert "Posterior pairs: sensor s2" in text and "draws of sensor s2" in text
+    assert "move together with the site total field" in text  # no F_ref: k tied to F
+    assert "band half-width" in text
+    # the parameter table prints each sensor's HDIs (offsets to 0.001 nT: sd ~0.02 nT)
+    for s in cal.names:
+        for lo, hi in cal.sensors[s]["offset_nT"]["hdi90"]:
+            assert f"[{lo:.3f}, {hi:.3f}]" in text, s
+    lo, hi = cal.sensors["s3"]["noise_nT"]["hdi90"]
+    assert f"[{lo:.3f}, {hi:.3f}]" in text
+    assert "No warnings" in pages[-1]
+
+
+def test_report_time_within_goal(good):
+    """calibrate's wall time minus its sampling time bounds the report's (and the writes')."""
+    sampling = good.cal.diagnostics["seconds"]
+    report = good.seconds - sampling
+    print(f"\ncalibrate {good.seconds:.2f} s, of which calibration {sampling:.2f} s, "
+          f"report and files {report:.2f} s")
+    assert report < REPORT_SECONDS_MAX
+
+
+def test_not_converged_report(tmp_path, array, tmp_path_factory):
+    """A real posterior cut short (200 steps): exit 3 and a report that says so."""
+    bad = real_build("unconverged", tmp_path_factory)
+    assert bad.rc == 3 and "did not converge" in bad.log
+    cal = bad.cal
+    assert not cal.converged and cal.diagnostics["rhat_max"] > 1.01
+    path = write_report(tmp_path, cal, bad.posterior, None, array)
+    assert path.endswith("report.pdf")
+    _, pages = _text(path)
+    assert "NOT CONVERGED" in pages[0]
+    assert "Do not use these numbers" in pages[0]
+    text = "\n".join(pages)
+    assert "CHECK" in text  # flagged rows in the convergence table
+    assert "CONVERGENCE:" in pages[-1] and "did NOT converge" in pages[-1]
+    assert pages[-1].count("CONVERGENCE:") == 1  # the engine's warning, not a second copy
+    assert "No recording was given" in text
+
+
+def test_report_reproducible_and_dated(tmp_path, array, good):
+    """The same calibration gives the same bytes; a recorded date is shown and stamped."""
+    cal = copy.deepcopy(good.ls_cal)
+    cal.diagnostics["created"] = "2026-12-14T10:30:00+00:00"
+    a, b = tmp_path / "a.pdf", tmp_path / "b.pdf"
+    write_report(a, cal, None, None, array)
+    write_report(b, cal, None, None, array)
+    assert a.read_bytes() == b.read_bytes()
+    reader, pages = _text(a)
+    assert len(pages) >= 6
+    assert reader.metadata["/CreationDate"].startswith("D:20261214")
+    assert "2026-12-14T10:30" in pages[0] and "date not recorded" not in pages[0]
+
+
+def test_report_date_from_the_recording(good):
+    """Without one in the calibration, the recording's metadata date (acquire's ``started``)."""
+    assert report_date(good.ls_cal, good.recording) is None
+    rec = dataclasses.replace(good.recording,
+                              metadata={**good.recording.metadata,
+                                        "started": "2026-12-14T10:30:00.000+00:00"})
+    assert report_date(good.ls_cal, rec) == "2026-12-14T10:30:00.000+00:00"
+
+
+def test_report_ring8_and_planar_coverage_warning(tmp_path):
+    ring = read_array(RING)
+    cal, rec = build(ring, hardware(ring, seed=3), n=400, seed=3, attitudes="planar")
+    assert cal.warnings  # planar turns leave parameters undetermined
+    path = write_report(tmp_path / "ring.pdf", cal, None, rec, ring)
+    _, pages = _text(path)
+    text = "\n".join(pages)
+    for s in ring.names:
+        assert f"Sensor {s}" in text
+    assert "poorly determined" in text and "COVERAGE:" in pages[-1]
+    assert "undet." in text
+
+
+def test_report_three_sensors_no_tensor(tmp_path):
+    doc = {"name": "tri", "reference": "a", "field": {"total_nT": 50000.0},
+           "sensors": [{"name": n, "position_m": p}
+                       for n, p in (("a", [0.1, 0, 0]), ("b", [0, 0.1, 0]), ("c", [-0.1, 0, 0]))]}
+    tri = array_from_dict(doc)
+    cal, rec = build(tri, hardware(tri, seed=2), n=600, seed=2)
+    assert "tensor_rms_nT_per_m" not in cal.residuals
+    path = write_report(tmp_path / "tri.pdf", cal, None, rec, tri)
+    _, pages = _text(path)
+    assert len(pages) >= 6
+    assert "No tensor" in "\n".join(pages)
+    assert np.isfinite(cal.noise).all()
