@@ -19,6 +19,7 @@ from scipy.spatial.transform import Rotation
 from bayescal.bayes.priors import priors_for
 from bayescal.calib.geometry import c_no, rotation_matrix, split_rotation_upper
 from bayescal.calib.result import Calibration
+from bayescal.calib.tensor import TENSOR_COLUMNS
 from bayescal.errors import InputError
 from bayescal.io.recording import Recording
 
@@ -35,7 +36,7 @@ __all__ = [
 
 ATTITUDES = ("sphere", "tilt30", "planar", "survey")
 MU0_4PI_NT = 100.0  # mu0 / 4 pi in nT m^3 / (A m^2)
-TENSOR_COLUMNS = ("G_xx", "G_xy", "G_xz", "G_yy", "G_yz", "G_zz")
+
 
 
 @dataclass

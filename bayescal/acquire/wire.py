@@ -104,7 +104,7 @@ class Fragment(bytes):
     ``code`` and ``reason`` say why; :func:`parse_line` rejects a fragment with them.
     """
 
-    def __new__(cls, data, code, reason):
+    def __new__(cls, data, code, reason):  # noqa: D102
         obj = super().__new__(cls, data)
         obj.code = code
         obj.reason = reason
@@ -159,7 +159,7 @@ class WireLayout:
         return self._plans.get(n_fields)
 
     def locked(self, n_fields):
-        """This layout accepting only lines of ``n_fields`` fields (after a first good line)."""
+        """A copy accepting only lines of ``n_fields`` fields (after a first good line)."""
         return WireLayout(self.sensors, {n_fields: self.by_count[n_fields]}, self.scale_nT,
                           self.source)
 

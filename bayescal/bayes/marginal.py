@@ -134,7 +134,7 @@ class MarginalModel:
     # ---------------------------------------------------------------- the sampled space
     @property
     def ndim(self):
-        """log noise sd per sensor, and F when it is free."""
+        """Log noise sd per sensor, and F when it is free."""
         return self.S + (1 if self.free_field else 0)
 
     def split(self, phi):

@@ -37,6 +37,7 @@ def add_arguments(p):
 
 def run(args):
     """Run the verb."""
+    from bayescal.calib.tensor import TENSOR_COLUMNS
     from bayescal.io.arrayfile import read_array
     from bayescal.io.calibfile import write_calibration
     from bayescal.io.recording import read_recording, write_recording
@@ -73,7 +74,7 @@ def run(args):
     err_o = np.abs(cal.offsets - sim.truth.offsets).max()
     err_m = np.abs(cal.matrices - sim.truth.matrices).max()
     inside = []
-    for c in ("G_xx", "G_xy", "G_xz", "G_yy", "G_yz", "G_zz"):
+    for c in TENSOR_COLUMNS:
         tr = res.extra[f"{c}_true"]
         inside.append(np.mean((res.extra[f"{c}_lo"] <= tr) & (tr <= res.extra[f"{c}_hi"])))
     say(f"against the simulator's truth: offsets within {err_o:.3f} nT, matrix entries within "

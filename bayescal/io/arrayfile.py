@@ -13,7 +13,6 @@ import datetime as _dt
 import math
 import os
 import re
-import tomllib
 from dataclasses import dataclass
 from dataclasses import field as dc_field
 from dataclasses import fields as dc_fields
@@ -21,6 +20,7 @@ from dataclasses import fields as dc_fields
 import numpy as np
 
 from bayescal.errors import InputError
+from bayescal.io.textio import TomlLocator, read_toml
 
 __all__ = ["ACQUISITION_KEYS", "ArrayConfig", "FieldSpec", "SensorSpec", "array_from_dict",
            "read_array"]
@@ -114,43 +114,6 @@ class ArrayConfig:
     def ref_index(self):
         """Index of the reference sensor."""
         return self.names.index(self.reference)
-
-
-class _Locator:
-    """Line and column of keys and tables in a TOML text (for messages).
-
-    Tracks ``[table]`` and ``[[array]]`` headers and ``key = value`` lines; for
-    anything it cannot place (inline tables, dotted keys) it returns None and
-    the message names the file only.
-    """
-
-    _TABLE = re.compile(r"^\s*(\[\[?)\s*([A-Za-z0-9_.\-\"' ]+?)\s*\]\]?")
-    _KEY = re.compile(r"^(\s*)([A-Za-z0-9_\-]+|\"[^\"]*\")\s*=\s*")
-
-    def __init__(self, text):
-        self.keys = {}
-        self.tables = {}
-        ctx, counts = (None, None), {}
-        for i, line in enumerate((text or "").split("\n"), start=1):
-            m = self._TABLE.match(line)
-            if m:
-                name = m.group(2).strip("\"'")
-                if m.group(1) == "[[":
-                    counts[name] = counts.get(name, -1) + 1
-                    ctx = (name, counts[name])
-                else:
-                    ctx = (name, None)
-                self.tables.setdefault(ctx, (i, m.start(2) + 1))
-                continue
-            m = self._KEY.match(line)
-            if m:
-                self.keys.setdefault((*ctx, m.group(2).strip('"')), (i, m.end() + 1))
-
-    def at(self, table=None, index=None, key=None):
-        """(line, column) of ``key`` in ``table`` (``index``-th of an array), else of the table."""
-        if key is not None and (table, index, key) in self.keys:
-            return self.keys[(table, index, key)]
-        return self.tables.get((table, index), (None, None))
 
 
 def _where(loc, table=None, index=None, key=None):
@@ -289,7 +252,7 @@ def _acquisition(doc, path, loc):
     return acq
 
 
-def array_from_dict(doc, path=None, text=None):
+def array_from_dict(doc, path=None, text=None, locator=None):
     """Build an :class:`ArrayConfig` from a parsed TOML document, validating it.
 
     Parameters
@@ -300,13 +263,15 @@ def array_from_dict(doc, path=None, text=None):
         The file, for messages.
     text : str, optional
         The TOML text, so that messages can name the line and column.
+    locator : TomlLocator, optional
+        Instead of ``text``, when the caller already has one.
 
     Raises
     ------
     InputError
         Naming what is wrong, and where when ``text`` is given.
     """
-    loc = _Locator(text) if text is not None else None
+    loc = locator if locator is not None else (TomlLocator(text) if text is not None else None)
     if not isinstance(doc, dict):
         raise InputError("an array file is a TOML table", path)
     _unknown(doc, _TOP_KEYS, "the array file", path, loc)
@@ -339,20 +304,6 @@ def read_array(path):
     InputError
         Naming the file, the line and the column, and what is wrong.
     """
-    from bayescal.io.recording import read_text
-
     path = os.fspath(path)
-    text = read_text(path, "an array TOML file")
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        msg = str(exc)
-        m = re.search(r"\s*\(at line (\d+), column (\d+)\)\s*$", msg)
-        if m:
-            raise InputError(f"not valid TOML: {msg[:m.start()]}", path, int(m.group(1)),
-                             int(m.group(2))) from None
-        m = re.search(r"\s*\(at end of document\)\s*$", msg)
-        line = text.count("\n") + (0 if text.endswith("\n") else 1)
-        raise InputError(f"not valid TOML: {msg[:m.start()] if m else msg} (at the end)",
-                         path, max(line, 1)) from None
-    return array_from_dict(doc, path, text)
+    doc, loc = read_toml(path, "an array TOML file")
+    return array_from_dict(doc, path, locator=loc)

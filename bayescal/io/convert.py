@@ -50,14 +50,9 @@ import numpy as np
 
 from bayescal._version import __version__
 from bayescal.errors import InputError
-from bayescal.io.recording import (
-    MIN_ROWS,
-    Recording,
-    increasing_rows,
-    parse_table,
-    read_text,
-    skip_summary,
-)
+from bayescal.io.presets import PRESETS, array_toml
+from bayescal.io.recording import MIN_ROWS, Recording, parse_table
+from bayescal.io.textio import drop_rows, increasing_rows, read_text, skip_summary
 
 __all__ = ["PRESETS", "UNITS", "Conversion", "array_toml", "convert_file", "parse_columns"]
 
@@ -77,30 +72,6 @@ _TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
 _RATE_KEYS = {"fs", "rate", "sample rate", "sampling rate", "sample_rate", "sampling frequency",
               "odr", "rate_hz", "fs_hz"}
 _GUESS_RANGE_NT = (15_000.0, 150_000.0)
-
-#: The presets: defaults for one logger, each overridden by an explicit option.
-PRESETS = {
-    "hmc5883l": {
-        "about": "Honeywell HMC5883L (sunsided/sensor-fusion): t_s + mag_{x,y,z}_gauss",
-        "columns": ("mag_x_gauss", "mag_y_gauss", "mag_z_gauss"), "time": "t_s",
-        "unit": "gauss", "sensor_type": "mems",
-        # 12-bit output at the default gain of 1090 LSB/gauss: -2048..2047, -4096 on overflow
-        "saturation": 2048 / 1090.0,
-    },
-    "qmc5883l": {
-        "about": "QST QMC5883L (tomisuarez2/MagnetometerCalibration): 'Fs,50.00' preamble, "
-                 "mx,my,mz raw counts at 12000 LSB/gauss, no time column",
-        "columns": ("mx", "my", "mz"), "unit": "counts", "counts_per_gauss": 12000.0,
-        "sensor_type": "mems", "saturation": 32767.0,  # the 16-bit register's limit
-    },
-    "magnav": {
-        "about": "SGL 2020 flight (MagNav.jl): t_s, flux_a_{x,y,z}_nT fluxgate, "
-                 "mag_1_uc_nT scalar reference as F_ref",
-        "columns": ("flux_a_x_nT", "flux_a_y_nT", "flux_a_z_nT"), "time": "t_s", "unit": "nT",
-        "f_ref": "mag_1_uc_nT", "sensor_type": "fluxgate",
-    },
-}
-
 
 @dataclass
 class Conversion:
@@ -535,16 +506,12 @@ class _Rows:
 
     def drop(self, bad, why):
         """Raise at the first ``bad`` row, or skip them all; ``why(r) -> (text, column)``."""
-        idx = np.flatnonzero(bad)
-        if not idx.size:
-            return
-        if not self.skip_bad:
-            msg, j = why(idx[0])
-            raise InputError(msg, self.src.path, int(self.lines[idx[0]]), self._col(j))
-        for r in idx:
+        def reason(r):
             msg, j = why(r)
-            self.skipped.append((int(self.lines[r]), f"{msg} (column {self._col(j)})"))
-        self.data, self.lines = self.data[~bad], self.lines[~bad]
+            return msg, self._col(j)
+
+        self.data, self.lines = drop_rows(bad, reason, self.data, self.lines, self.skipped,
+                                          self.src.path, self.skip_bad)
 
     def saturation(self, sat, unit):
         """Rows with a reading at or beyond ``sat`` (source units)."""
@@ -620,42 +587,3 @@ def _guess_unit(raw, path, line, notes):
     raise InputError(f"cannot tell the unit (median |B| = {med:.6g} in file units matches no "
                      "unit of the Earth's field): give --unit nT|uT|mT|gauss|tesla|counts "
                      "or --scale-nT K", path, line)
-
-
-def array_toml(name, sensor, sensor_type="mems", field_nT=None, field_sd_nT=None,
-               f_ref=None, source=None):
-    """The text of a one-sensor array file (interfaces.md section 2).
-
-    Parameters
-    ----------
-    name, sensor : str
-    sensor_type : {"mems", "fluxgate"}
-    field_nT, field_sd_nT : float, optional
-        The site's total field and its sd. Without ``field_nT``: the median of
-        ``f_ref`` (sd 100 nT) when given, else 50,000 nT with a wide 15,000 nT sd.
-        ``field_sd_nT`` defaults to 100 nT when ``field_nT`` is given.
-    f_ref : ndarray, optional
-        The recording's F_ref column.
-    source : str, optional
-        Which recording it is for and where that came from, for a comment line.
-    """
-    if field_nT is not None:
-        total, sd = float(field_nT), 100.0
-        why = "from --field-nT"
-    elif f_ref is not None and len(f_ref):
-        total, sd = round(float(np.median(f_ref)), 1), 100.0
-        why = "the median of the recording's F_ref (which replaces it per epoch)"
-    else:
-        total, sd = 50000.0, 15000.0
-        why = "not measured: a wide prior; give --field-nT or the place and date"
-    if field_sd_nT is not None:
-        sd = float(field_sd_nT)
-    for what, v in (("--field-nT", total), ("--field-sd-nT", sd)):
-        if not (math.isfinite(v) and v > 0):
-            raise InputError(f"{what} must be > 0, got {v:g}")
-    head = f"# One-sensor array written by bayescal convert {__version__}"
-    src = f"\n# for {source}" if source else ""
-    return (f'{head}{src}\nname = "{name}"\nreference = "{sensor}"\n'
-            f'sensor_type = "{sensor_type}"\n\n[field]\n# {why}\n'
-            f"total_nT = {total!r}\nsd_nT = {sd!r}\n\n[[sensors]]\n"
-            f'name = "{sensor}"\nposition_m = [0.0, 0.0, 0.0]\n')

@@ -21,7 +21,6 @@ with ``%.15g`` (short, as the source had it), any other with ``%.17g``.
 
 from __future__ import annotations
 
-import bisect
 import io
 import math
 import os
@@ -33,6 +32,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bayescal.errors import InputError
+from bayescal.io.textio import (
+    cell_problem,
+    drop_rows,
+    increasing_rows,
+    read_text,
+    skip_summary,
+)
 
 __all__ = [
     "FORMAT_KEY",
@@ -42,6 +48,7 @@ __all__ = [
     "parse_table",
     "read_recording",
     "read_text",
+    "skip_summary",
     "write_recording",
 ]
 
@@ -126,76 +133,11 @@ class Recording:
         return skip_summary(self.skipped, self.path)
 
 
-def skip_summary(skipped, path=None, max_lines=8):
-    """One line summarising ``(line, reason)`` pairs: how many, why, which lines."""
-    if not skipped:
-        return ""
-    kinds = Counter(reason.split(" (")[0] for _, reason in skipped)
-    why = ", ".join(f"{k} {w}" for w, k in kinds.most_common())
-    lines = [str(i) for i, _ in skipped[:max_lines]]
-    more = ", ..." if len(skipped) > max_lines else ""
-    where = f" of {path}" if path else ""
-    word = "row" if len(skipped) == 1 else "rows"
-    return f"skipped {len(skipped)} bad {word}{where}: {why} (lines {', '.join(lines)}{more})"
-
-
 # ---------------------------------------------------------------- reading
-
-
-def read_text(path, what="a CSV file"):
-    """The text of a file, or an :class:`InputError` naming why it is not text.
-
-    Refuses a missing file, a directory, NUL bytes and non-UTF-8 bytes (with
-    the line of the first bad byte). A UTF-8 byte-order mark is dropped and
-    line ends are normalised to ``\\n``.
-    """
-    path = os.fspath(path)
-    if os.path.isdir(path):
-        raise InputError(f"is a directory, not {what}", path)
-    try:
-        with open(path, "rb") as fh:
-            raw = fh.read()
-    except FileNotFoundError:
-        raise InputError("no such file", path) from None
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror or exc}", path) from None
-    nul = raw.find(b"\x00")
-    if nul >= 0:
-        line = raw[:nul].count(b"\n") + 1
-        col = nul - (raw.rfind(b"\n", 0, nul) + 1) + 1
-        raise InputError(f"binary data (NUL byte), not {what}", path, line, col)
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        line = raw[: exc.start].count(b"\n") + 1
-        col = exc.start - (raw.rfind(b"\n", 0, exc.start) + 1) + 1
-        raise InputError(f"not UTF-8 text (byte 0x{raw[exc.start]:02x}; binary data?)",
-                         path, line, col) from None
-    if "\r" in text:
-        text = text.replace("\r\n", "\n").replace("\r", "\n")
-    return text
 
 
 def _col(j, name):
     return f"{j + 1} ({name})" if name else str(j + 1)
-
-
-def _cell_problem(cell):
-    """Why a cell is not a finite number, or None."""
-    s = cell.strip()
-    if not s:
-        return "empty cell"
-    try:
-        if "_" in s:  # float() takes "1_000"; numpy and every other CSV reader do not
-            raise ValueError(s)
-        v = float(s)
-    except ValueError:
-        return f"not a number ({s[:40]!r})"
-    if math.isnan(v):
-        return "NaN"
-    if math.isinf(v):
-        return "infinite value"
-    return None
 
 
 def parse_table(body, first_line, header, path, *, skip_bad=False, delimiter=",",
@@ -288,9 +230,9 @@ def _parse_slow(raw_lines, first_line, header, path, skip_bad, delimiter, use, s
                 bad = next((j for j, v in zip(use, vals, strict=True) if not math.isfinite(v)
                             or "_" in cells[j]), None)
             except ValueError:
-                bad = next((j for j in use if _cell_problem(cells[j])), use[0])
+                bad = next((j for j in use if cell_problem(cells[j])), use[0])
             if bad is not None:
-                problem = (_cell_problem(cells[bad]), _col(bad, header[bad]))
+                problem = (cell_problem(cells[bad]), _col(bad, header[bad]))
         if problem:
             if not skip_bad:
                 raise InputError(problem[0], path, i, problem[1])
@@ -299,53 +241,6 @@ def _parse_slow(raw_lines, first_line, header, path, skip_bad, delimiter, use, s
         rows.append(vals)
         lines.append(i)
     return np.array(rows, dtype=float).reshape(-1, len(use)), np.array(lines, int), skipped
-
-
-def increasing_rows(t):
-    """Mask keeping the most rows whose ``t`` is strictly increasing.
-
-    A longest strictly increasing subsequence, the earliest one among equals
-    (of two rows with the same ``t`` the first is kept), so one wild time
-    stamp costs one row, not every row after it.
-    """
-    t = np.asarray(t, float)
-    n = len(t)
-    if n < 2 or np.all(np.diff(t) > 0):
-        return np.ones(n, bool)
-    # run[k]: length of the longest strictly increasing run of rows starting at k
-    run = np.zeros(n, int)
-    tails, neg = [], (-t).tolist()
-    for k in range(n - 1, -1, -1):
-        v = neg[k]
-        p = bisect.bisect_left(tails, v)
-        if p == len(tails):
-            tails.append(v)
-        else:
-            tails[p] = v
-        run[k] = p + 1
-    keep = np.zeros(n, bool)
-    need, last, tl, rl = len(tails), -math.inf, t.tolist(), run.tolist()
-    for k in range(n):
-        if need and rl[k] == need and tl[k] > last:
-            keep[k] = True
-            need -= 1
-            last = tl[k]
-    return keep
-
-
-def _drop(mask_bad, reason_of, data, lines, skipped, path, skip_bad):
-    """Raise at the first bad row, or drop the bad rows and note why."""
-    rows = np.flatnonzero(mask_bad)
-    if not rows.size:
-        return data, lines
-    if not skip_bad:
-        msg, col = reason_of(rows[0])
-        raise InputError(msg, path, int(lines[rows[0]]), col)
-    for r in rows:
-        msg, col = reason_of(r)
-        skipped.append((int(lines[r]), msg + (f" (column {col})" if col else "")))
-    keep = ~mask_bad
-    return data[keep], lines[keep]
 
 
 def _split_preamble(text, path):
@@ -371,7 +266,7 @@ def _split_preamble(text, path):
 
 
 def _check_header(header, line, path):
-    if all(_cell_problem(c) is None for c in header):
+    if all(cell_problem(c) is None for c in header):
         raise InputError("no header row: the first row is numbers; expected "
                          "t,<name>_x,<name>_y,<name>_z,...", path, line)
     seen = {}
@@ -463,10 +358,10 @@ def read_recording(path, sensors=None, skip_bad=False, min_rows=MIN_ROWS):
             j = sensor_j[int(np.argmax(vals[r] >= sat))]
             return f"saturated ({data[r, j]:g}, limit {sat:g} nT)", _col(j, header[j])
 
-        data, lines = _drop(bad, why_sat, data, lines, skipped, path, skip_bad)
+        data, lines = drop_rows(bad, why_sat, data, lines, skipped, path, skip_bad)
     if "F_ref" in jcol:
         jf = jcol["F_ref"]
-        data, lines = _drop(data[:, jf] <= 0,
+        data, lines = drop_rows(data[:, jf] <= 0,
                             lambda r: (f"F_ref must be > 0 nT, got {data[r, jf]:g}",
                                        _col(jf, "F_ref")),
                             data, lines, skipped, path, skip_bad)

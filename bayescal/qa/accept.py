@@ -28,106 +28,28 @@ cannot pass.
 
 from __future__ import annotations
 
-import os
-import tomllib
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from bayescal.errors import InputError
 from bayescal.io.draws import draws_from_point
+from bayescal.io.specfile import (
+    DEFAULT_PROBABILITY,
+    REQUIREMENTS,
+    Spec,
+    read_spec,
+    spec_from_dict,
+)
 
-__all__ = ["REQUIREMENTS", "Acceptance", "RequirementResult", "Spec", "evaluate",
-           "format_acceptance", "read_spec"]
+__all__ = ["DEFAULT_PROBABILITY", "REQUIREMENTS", "Acceptance", "RequirementResult", "Spec",
+           "evaluate", "format_acceptance", "read_spec", "spec_from_dict"]
 
-#: key -> (what is compared, unit, scope)
-REQUIREMENTS = {
-    "offset_abs_max_nT": ("|offset| per axis", "nT", "sensor"),
-    "scale_error_max": ("|k - 1| per axis", "", "sensor"),
-    "nonorthogonality_max_deg": ("|psi|, |theta|, |phi|", "deg", "sensor"),
-    "misalignment_max_deg": ("misalignment rotation angle", "deg", "sensor"),
-    "noise_nT_max": ("noise sd", "nT", "sensor"),
-    "tmi_rms_nT_max": ("calibrated total-field residual RMS", "nT", "sensor"),
-    "tensor_rms_nT_per_m_max": ("calibrated uniform-field tensor RMS", "nT/m", "array"),
-}
 _VARIABLE = {"offset_abs_max_nT": "offset_nT", "scale_error_max": "scale",
              "nonorthogonality_max_deg": "nonorthogonality_deg",
              "misalignment_max_deg": "misalignment_deg", "noise_nT_max": "noise_nT",
              "tmi_rms_nT_max": "tmi_rms_nT", "tensor_rms_nT_per_m_max": "tensor_rms_nT_per_m"}
 _COMPONENTS = {"offset_nT": "xyz", "scale": "xyz", "nonorthogonality_deg": ("psi", "theta", "phi")}
-DEFAULT_PROBABILITY = 0.95
-
-
-@dataclass
-class Spec:
-    """An acceptance specification: the probability and the limits, in file order."""
-
-    probability: float
-    requirements: dict
-    path: str | None = None
-
-
-def _number(v, what, path):
-    if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
-        raise InputError(f"{what} must be a number, got {v!r}", path)
-    return float(v)
-
-
-def spec_from_dict(doc, path=None):
-    """Validate a parsed spec document; see :func:`read_spec`."""
-    allowed = {"acceptance", "requirements"}
-    for k in doc:
-        if k not in allowed:
-            raise InputError(f"unknown key {k!r} (allowed: [acceptance], [requirements])", path)
-    acc = doc.get("acceptance", {})
-    if not isinstance(acc, dict):
-        raise InputError("[acceptance] must be a table", path)
-    for k in acc:
-        if k != "probability":
-            raise InputError(f"unknown key {k!r} in [acceptance] (allowed: probability)", path)
-    prob = _number(acc.get("probability", DEFAULT_PROBABILITY), "[acceptance] probability",
-                   path)
-    if not 0.0 < prob <= 1.0:
-        raise InputError(f"[acceptance] probability must be > 0 and <= 1, got {prob:g}", path)
-    req = doc.get("requirements")
-    if req is None:
-        raise InputError("the spec has no [requirements] table", path)
-    if not isinstance(req, dict):
-        raise InputError("[requirements] must be a table", path)
-    out = {}
-    for k, v in req.items():
-        if k not in REQUIREMENTS:
-            raise InputError(f"unknown key {k!r} in [requirements] (allowed: "
-                             f"{', '.join(REQUIREMENTS)})", path)
-        x = _number(v, f"[requirements] {k}", path)
-        if x <= 0:
-            raise InputError(f"[requirements] {k} must be > 0, got {x:g}", path)
-        out[k] = x
-    if not out:
-        raise InputError("[requirements] is empty: nothing to test", path)
-    return Spec(probability=prob, requirements=out, path=path)
-
-
-def read_spec(path):
-    """Read and validate an acceptance spec TOML file.
-
-    Raises
-    ------
-    InputError
-        Naming the file and the key for a missing file, bad TOML, an unknown
-        key or a bad value (exit status 2).
-    """
-    path = os.fspath(path)
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError:
-        raise InputError("no such file", path) from None
-    except IsADirectoryError:
-        raise InputError("is a folder, expected a spec TOML file", path) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"not valid TOML: {exc}", path) from None
-    return spec_from_dict(doc, path)
 
 
 @dataclass

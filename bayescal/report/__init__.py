@@ -1,2 +1,5 @@
-"""PDF output: page layout, plots, the calibration report, the acceptance
-certificate and the comparison of two builds."""
+"""PDF output.
+
+Page layout, plots, the calibration report, the acceptance certificate and the
+comparison of two builds.
+"""
