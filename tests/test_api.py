@@ -46,3 +46,14 @@ def test_calibrate_ls_and_tensor_operator(cross_array):
     b = np.einsum("sij,nsj->nsi", sim.truth.matrices, x - sim.truth.offsets[None])
     g = op(b)
     assert np.sqrt(np.mean(g**2)) < 30.0  # uniform field: the tensor is at the noise floor
+
+
+def test_demo_array_is_package_data_and_the_shipped_file(tmp_path):
+    from bayescal.commands.demo import demo_array_text
+
+    p = tmp_path / "a.toml"
+    p.write_text(demo_array_text(), encoding="utf-8")
+    a = bayescal.read_array(p)
+    assert a.names == ["s1", "s2", "s3", "s4"]
+    repo = __import__("pathlib").Path(__file__).resolve().parents[1]
+    assert (repo / "data" / "cross4-demo.toml").read_text(encoding="utf-8") == demo_array_text()
