@@ -143,7 +143,7 @@ def misfit_warnings(cal, static_sd):
 
 
 def calibrate(recording, array, method="bayes", seed=0, progress=False, static=None,
-              **bayes_options):
+              models="auto", **bayes_options):
     """Calibrate an array from a recording (see :func:`_calibrate`).
 
     ``static`` (a :class:`~bayescal.recording.Recording` of the same sensors at
@@ -153,7 +153,8 @@ def calibrate(recording, array, method="bayes", seed=0, progress=False, static=N
     :data:`MISFIT_RATIO` times the noise at rest gets a ``misfit`` warning.
     """
     with single_thread_blas():
-        cal, posterior = _calibrate(recording, array, method, seed, progress, **bayes_options)
+        cal, posterior = _calibrate(recording, array, method, seed, progress, models,
+                                    **bayes_options)
         if static is not None:
             sd = static_noise(static, array.names, getattr(static, "path", None))
             at_rest, warns = misfit_warnings(cal, sd)
@@ -167,7 +168,43 @@ def calibrate(recording, array, method="bayes", seed=0, progress=False, static=N
     return CalibrationRun(cal, posterior)
 
 
-def _calibrate(recording, array, method="bayes", seed=0, progress=False, **bayes_options):
+def _select_models(models, n_sensors, n_epochs):
+    """Whether to choose the sensors' models by PSIS-LOO (``models``: auto, select or base)."""
+    if models not in ("auto", "select", "base"):
+        raise InputError(f"unknown --models {models!r} (auto, select or base)")
+    if models == "auto":
+        return n_sensors <= 2
+    return models == "select"
+
+
+def _richer_models(recording, array, F, fsrc, ls, seed, cal, diag, warns, values, chains,
+                   log_prob):
+    """Choose each sensor's model; a one-sensor array reports the chosen model's posterior."""
+    from bayescal.bayes.choose import choose_models
+    from bayescal.bayes.priors import priors_for
+
+    pri = [priors_for(s.sensor_type, array.priors, array.path) for s in array.sensors]
+    choice = choose_models(recording, array, pri, F, fsrc == "F_ref", ls.offsets, ls.uppers,
+                           ls.noise, seed=seed)
+    diag["model_selection"] = choice.diagnostics
+    warns += choice.warnings
+    if choice.values is None:
+        return cal, values, chains, log_prob
+    s = array.names[0]
+    sel = choice.diagnostics[s]
+    new = Calibration.from_draws(array.name, array.reference, array.names, array.positions,
+                                 choice.values,
+                                 field_known=float(np.mean(F)) if fsrc == "F_ref" else None)
+    diag.update({"chosen_model": sel["chosen"], "posterior_path": sel["path"],
+                 "psis_khat": sel["khat"], "converged": bool(sel["converged"]),
+                 "engine_model_converged": bool(diag.get("converged", True))})
+    new.diagnostics = diag
+    post = choice.per_sensor[s].posterior
+    return new, choice.values, 1, post.model.log_prob(post.draws)[None]
+
+
+def _calibrate(recording, array, method="bayes", seed=0, progress=False, models="auto",
+               **bayes_options):
     """Calibrate an array from a recording.
 
     Parameters
@@ -179,6 +216,10 @@ def _calibrate(recording, array, method="bayes", seed=0, progress=False, **bayes
         Seed of the sampler (``bayes``).
     progress : bool
         Show a progress bar while sampling.
+    models : {"auto", "select", "base"}
+        Choose each sensor's model by PSIS-LOO (:mod:`bayescal.bayes.choose`):
+        ``auto`` for arrays of one or two sensors, ``select`` always, ``base``
+        never (the seed paper's model only).
     **bayes_options
         Passed to :func:`bayescal.bayes.sample_posterior`.
 
@@ -210,8 +251,12 @@ def _calibrate(recording, array, method="bayes", seed=0, progress=False, **bayes
         post = sample_posterior(x, F, array, ls, f_source=fsrc, seed=seed, progress=progress,
                                 **bayes_options)
         cal, diag = post.calibration, post.diagnostics
-        posterior = posterior_tree(post.values, post.chains, names, post.log_prob, post.attrs)
+        values, chains, log_prob, attrs = post.values, post.chains, post.log_prob, post.attrs
         warns += post.warnings
+        if _select_models(models, len(names), recording.n):
+            cal, values, chains, log_prob = _richer_models(
+                recording, array, F, fsrc, ls, seed, cal, diag, warns, values, chains, log_prob)
+        posterior = posterior_tree(values, chains, names, log_prob, attrs)
     F_res = F
     if fsrc != "F_ref" and cal.field_total.get("mean") is not None:
         F_res = np.full(len(F), float(cal.field_total["mean"]))  # the estimated site field

@@ -15,7 +15,7 @@ import numpy as np
 
 from bayescal.calib.geometry import rotation_vector_deg, scale_nonorth, split_rotation_upper
 
-__all__ = ["QUANTITIES", "Calibration", "derived_quantities", "point_summary"]
+__all__ = ["QUANTITIES", "Calibration", "derived_quantities", "draw_summary", "point_summary"]
 
 QUANTITIES = ("offset_nT", "matrix", "scale", "nonorthogonality_deg", "misalignment_deg",
               "noise_nT")
@@ -37,6 +37,15 @@ def derived_quantities(matrices):
     R, U = split_rotation_upper(matrices)
     k, ang = scale_nonorth(U)
     return {"scale": k, "nonorthogonality_deg": ang, "misalignment_deg": rotation_vector_deg(R)}
+
+
+def draw_summary(draws, prob=0.9):
+    """``mean``, ``sd`` and ``hdi90`` of draws (D, ...) over the first axis (ArviZ's HDI)."""
+    from arviz_stats.base.array import array_stats
+
+    a = np.asarray(draws, float)
+    hdi = np.asarray(array_stats.hdi(np.moveaxis(a, 0, -1), prob=prob, axis=-1))
+    return {"mean": a.mean(axis=0), "sd": a.std(axis=0, ddof=1), "hdi90": hdi}
 
 
 def point_summary(value):
@@ -106,6 +115,33 @@ class Calibration:
         """Calibrated fields ``M_i (x - O_i)`` of raw readings (N, S, 3)."""
         x = np.asarray(readings, float) - self.offsets[None]
         return np.einsum("sij,nsj->nsi", self.matrices, x)
+
+    @classmethod
+    def from_draws(cls, array, reference, names, positions, values, field_known=None, **kw):
+        """A calibration summarising posterior draws.
+
+        Parameters
+        ----------
+        array, reference : str
+        names : list of str
+        positions : ndarray (S, 3)
+        values : dict of str to ndarray
+            Draws (D, ...) of at least ``offset_nT``, ``matrix``, ``noise_nT``,
+            ``field_total_nT`` and the :func:`derived_quantities`.
+        field_known : float, optional
+            The total field when it was known per epoch (``F_ref``): its summary
+            is then that mean with no sd.
+        **kw
+            Further :class:`Calibration` fields.
+        """
+        sensors = {s: {q: draw_summary(values[q][:, i]) for q in QUANTITIES}
+                   for i, s in enumerate(names)}
+        ftot = (draw_summary(values["field_total_nT"]) if field_known is None
+                else {"mean": float(field_known), "sd": None, "hdi90": None})
+        return cls(array=array, reference=reference, names=list(names),
+                   positions=np.asarray(positions, float),
+                   offsets=values["offset_nT"].mean(axis=0),
+                   matrices=values["matrix"].mean(axis=0), field_total=ftot, sensors=sensors, **kw)
 
     @classmethod
     def from_point(cls, array, reference, names, positions, offsets, matrices, field_total,

@@ -29,6 +29,11 @@ def add_arguments(p):
                    help="sampling budget in ensemble steps (default 200000)")
     p.add_argument("--no-robust", action="store_true",
                    help="Gaussian likelihood for every epoch (no spike down-weighting)")
+    p.add_argument("--models", choices=("auto", "select", "base"), default="auto",
+                   help="choose each sensor's model by PSIS-LOO among richer ones (per-axis "
+                        "noise, AR(1) residuals, offset drift, axis nonlinearity, temperature, "
+                        "eddy currents): auto = for arrays of 1 or 2 sensors, select = always, "
+                        "base = never (default auto)")
     p.add_argument("--static", metavar="STATIC.csv",
                    help="a recording of the same sensors at rest: their noise measured "
                         "independently of the fit (detrended, per axis), compared with the "
@@ -48,7 +53,7 @@ def run(args):
     opts = {}
     if args.method == "bayes":
         opts = {"max_seconds": args.max_seconds, "max_steps": args.max_steps,
-                "robust": not args.no_robust}
+                "robust": not args.no_robust, "models": args.models}
     cal, posterior = calibrate(rec, array, method=args.method, seed=args.seed,
                                progress=sys.stderr.isatty(), static=static, **opts)
     cal_path = os.path.join(args.output, "calibration.json")

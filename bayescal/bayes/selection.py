@@ -1,0 +1,331 @@
+"""Richer sensor models where the data ask for them, chosen by PSIS-LOO.
+
+For each sensor, :func:`select_model` starts from the seed paper's model
+(isotropic white noise, no extra term) and adds, one at a time, whichever of
+per-axis noise, AR(1) correlated residuals and the applicable terms of
+:mod:`bayescal.bayes.terms` (offset drift, axis nonlinearity, temperature,
+eddy currents) raises the expected log predictive density most, while the
+gain is larger than ``min(4, 2 se)`` of the difference (Vehtari, Gelman and
+Gabry 2017; Sivula et al. 2022: differences under ~4 are noise). Every
+candidate's posterior is the Laplace approximation checked by Pareto-smoothed
+importance sampling against the exact posterior (:func:`sensor_posterior`);
+the chosen model's posterior falls back to emcee when the check fails.
+
+PSIS-LOO is computed on a seeded random subsample of epochs when the
+recording is long (all models on the same epochs, so the differences are
+paired), with the subsampling error added to the standard error. With AR(1)
+residuals each epoch's density is its one-step-ahead density: the comparison
+is then of one-step predictions, which is what a correlated-noise model
+changes.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import special
+
+from bayescal.bayes.sensor_model import ModelSpec, SensorModel
+from bayescal.bayes.terms import applicable_terms
+
+__all__ = ["ModelSelection", "SensorPosterior", "khat_threshold", "psis_loo", "psislw",
+           "select_model", "sensor_posterior"]
+
+MIN_GAIN = 4.0
+
+
+def khat_threshold(S):
+    """The sample-size dependent Pareto k-hat threshold, min(1 - 1/log10 S, 0.7)."""
+    return float(min(1.0 - 1.0 / np.log10(S), 0.7))
+
+
+def psislw(log_ratios, axis=-1):
+    """Pareto-smoothed log weights and k-hat of importance log ratios (ArviZ's PSIS).
+
+    arviz-stats' ``psislw`` takes the *negative* log ratios (its LOO passes the
+    log likelihood, whose negative is each epoch's ratio); this takes the
+    ratios themselves.
+    """
+    from arviz_stats.base.array import array_stats
+
+    return array_stats.psislw(-np.asarray(log_ratios, float), axis=axis)
+
+
+@dataclass
+class SensorPosterior:
+    """Draws of one sensor model's posterior and how they were obtained.
+
+    Attributes
+    ----------
+    model : SensorModel
+    mode : ndarray (P,)
+    draws : ndarray (D, P)
+        Equally weighted draws.
+    path : {"psis", "mcmc"}
+        Importance-resampled Laplace draws (k-hat below the threshold) or emcee.
+    khat : float
+        Pareto k-hat of the Laplace approximation against the exact posterior.
+    ess : float
+        Effective sample size (importance sampling, or the sampler's minimum bulk ESS).
+    converged : bool
+    """
+
+    model: SensorModel
+    mode: np.ndarray
+    draws: np.ndarray
+    path: str
+    khat: float
+    ess: float
+    converged: bool
+    diagnostics: dict = field(default_factory=dict)
+    weighted: tuple = None  # (draws (S, P), log ratios (S,)) before resampling, for PSIS-LOO
+
+    def loo_draws(self):
+        """Draws and their log importance ratios for PSIS-LOO (distinct draws, no duplicates)."""
+        if self.weighted is not None:
+            return self.weighted
+        return self.draws, np.zeros(len(self.draws))
+
+
+def _t_draws(rng, mean, cov, S, df=10.0):
+    L = np.linalg.cholesky(cov + 1e-18 * np.eye(len(mean)))
+    z = rng.standard_normal((S, len(mean)))
+    u = rng.chisquare(df, S) / df
+    x = mean + (z @ L.T) / np.sqrt(u)[:, None]
+    dz = np.linalg.solve(L, (x - mean).T).T
+    q = np.sum(dz**2, axis=1)
+    logq = -0.5 * (df + len(mean)) * np.log1p(q / df)
+    return x, logq
+
+
+def sensor_posterior(model, theta0, seed=0, S=2000, draws=1000, mcmc=True, max_seconds=60.0,
+                     exact_hessian=True):
+    """The posterior of a :class:`SensorModel`: Laplace, checked by PSIS, else emcee.
+
+    Parameters
+    ----------
+    model : SensorModel
+    theta0 : ndarray (P,)
+        Starting point of the mode search.
+    seed : int
+    S : int
+        Laplace (Student-t) proposals for the importance-sampling check.
+    draws : int
+        Equally weighted draws returned.
+    mcmc : bool
+        Run emcee when the check fails (else the draws are the resampled
+        proposals, flagged ``converged=False``).
+    max_seconds : float
+        emcee's budget.
+    exact_hessian : bool
+        Laplace covariance from the exact Hessian (else Gauss-Newton).
+
+    Returns
+    -------
+    SensorPosterior
+    """
+    rng = np.random.default_rng(seed)
+    mode, jac = model.fit_map(theta0)
+    cov = model.laplace_cov(mode, jac)
+    if exact_hessian:
+        mode, cov = model.newton(mode, cov)
+    x, logq = _t_draws(rng, mode, cov, S)
+    lp = model.log_prob(x)
+    ok = np.isfinite(lp)
+    lr = np.where(ok, lp - logq, -np.inf)
+    lr = lr - np.max(lr[ok]) if ok.any() else lr
+    lw, khat = psislw(np.where(ok, lr, -1e300))
+    khat = float(khat)
+    w = np.exp(lw - special.logsumexp(lw))
+    ess = float(1.0 / np.sum(w**2))
+    thr = khat_threshold(S)
+    diag = {"khat_threshold": round(thr, 3), "proposals": int(S)}
+    keep = ok & (lw > -np.inf)
+    weighted = (x[keep], lr[keep])
+    if khat <= thr and ess >= 100:
+        idx = rng.choice(S, size=draws, p=w)
+        return SensorPosterior(model, mode, x[idx], "psis", khat, ess, True, diag, weighted)
+    if not mcmc:
+        idx = rng.choice(S, size=draws, p=w)
+        return SensorPosterior(model, mode, x[idx], "psis", khat, ess, False, diag, weighted)
+    from bayescal.bayes.sampler import run_until_converged
+
+    t0 = time.perf_counter()
+    res = run_until_converged(model.log_prob, mode, cov, model.names, seed=seed,
+                              max_seconds=max_seconds)
+    d = res.draws.reshape(-1, res.draws.shape[-1])
+    idx = rng.choice(len(d), size=min(draws, len(d)), replace=False)
+    diag.update({"rhat_max": round(float(res.rhat_max), 4), "ess_bulk_min": int(res.ess_bulk_min),
+                 "sampling_seconds": round(time.perf_counter() - t0, 2)})
+    return SensorPosterior(model, mode, d[idx], "mcmc", khat, float(res.ess_bulk_min),
+                           bool(res.converged), diag)
+
+
+def psis_loo(loglik, log_ratios=None):
+    """PSIS-LOO of pointwise log likelihoods (D, n): per-epoch elpd (n,) and Pareto k (n,).
+
+    ``log_ratios`` (D,) are the draws' own importance log ratios (posterior over
+    proposal) when they are weighted draws; each epoch's leave-one-out ratio is
+    then ``log_ratios - loglik[:, i]``, smoothed as one.
+    """
+    lr = np.zeros(len(loglik)) if log_ratios is None else np.asarray(log_ratios, float)
+    lw, k = psislw(lr[:, None] - loglik, axis=0)    # (n, D), normalised per epoch
+    elpd = special.logsumexp(lw + loglik.T, axis=1)
+    return elpd, np.asarray(k)
+
+
+@dataclass
+class ModelSelection:
+    """The outcome of :func:`select_model` for one sensor.
+
+    Attributes
+    ----------
+    chosen : ModelSpec
+    posterior : SensorPosterior
+        The chosen model's posterior.
+    table : list of dict
+        Every model tried: ``model``, ``elpd``, ``se``, ``delta`` and ``delta_se``
+        (against the chosen model), ``p_loo``, ``khat`` (approximation check),
+        ``loo_khat_bad`` (share of epochs with Pareto k > 0.7), ``noise_nT``, ``rho``.
+    epochs_used : int
+        Epochs in the LOO subsample.
+    """
+
+    chosen: ModelSpec
+    posterior: SensorPosterior
+    table: list
+    epochs_used: int
+    seconds: float = 0.0
+
+
+def _summary_row(name, elpd_i, N, post, kk):
+    m = len(elpd_i)
+    elpd = N * float(np.mean(elpd_i))
+    se = float(np.sqrt(N * np.var(elpd_i, ddof=1) * (1 + (N - m) / max(m, 1)))) if m > 1 else 0.0
+    p = post.model.unpack(post.draws)
+    return {"model": name, "elpd": elpd, "se": se, "khat": round(post.khat, 3),
+            "path": post.path, "loo_khat_bad": float(np.mean(kk > 0.7)),
+            "noise_nT": [float(v) for v in np.exp(np.median(p["log_noise"], axis=0))],
+            "rho": float(np.median(p["rho"]))}
+
+
+def _blocks(N, n_max, rng, block=100):
+    """Indices of whole contiguous blocks (time structure kept), about ``n_max`` of ``N``."""
+    if N <= n_max:
+        return np.arange(N)
+    starts = np.arange(0, N, block)
+    pick = np.sort(rng.choice(len(starts), size=max(1, n_max // block), replace=False))
+    return np.concatenate([np.arange(starts[i], min(starts[i] + block, N)) for i in pick])
+
+
+def _subset(data, idx):
+    from dataclasses import replace
+
+    return replace(data, x=data.x[idx], t=data.t[idx], F=data.F[idx],
+                   temperature=None if data.temperature is None else data.temperature[idx])
+
+
+def select_model(data, priors, field_prior, start, seed=0, max_terms=3, loo_epochs=400,
+                 candidates=None, draws=400, fit_epochs=3000, loo_draws=400):
+    """Choose one sensor's model by PSIS-LOO (greedy forward selection).
+
+    Parameters
+    ----------
+    data : SensorData
+    priors : Priors
+    field_prior : (float, float)
+    start : (offset (3,), upper (3, 3), noise float)
+        The seed calibration of this sensor (its own frame).
+    seed : int
+    max_terms : int
+        At most this many features are added.
+    loo_epochs : int
+        Size of the epoch subsample for PSIS-LOO (all epochs when fewer).
+    candidates : list of str, optional
+        Features to try (default: ``axis-noise``, ``ar1`` and every applicable term).
+    draws : int
+        Posterior draws per candidate.
+    fit_epochs : int
+        Candidates are fitted on about this many epochs (whole blocks of 100,
+        so correlated residuals stay correlated); the chosen model is then
+        fitted on all of them (:attr:`ModelSelection.posterior`).
+    loo_draws : int
+        Draws per epoch in PSIS-LOO.
+
+    Returns
+    -------
+    ModelSelection
+    """
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    full = data
+    data = _subset(full, _blocks(full.n, fit_epochs, rng))
+    N = data.n
+    sub = np.sort(rng.choice(N, size=min(N, loo_epochs), replace=False))
+    feats = list(candidates) if candidates is not None else (
+        ["axis-noise", "ar1", *applicable_terms(data)])
+    off0, U0, s0 = start
+
+    def fit(spec, k, parent=None):
+        model = SensorModel(spec, data, priors, field_prior)
+        if parent is None:
+            th0 = model.pack(off0, U0, noise=s0, field_nT=field_prior[0])
+        else:  # nested models: start from the parent's mode, the new feature at zero
+            q = parent.model.unpack(parent.mode[None])
+            bet = dict(zip(parent.model.spec.terms, q["betas"], strict=True))
+            noise = np.exp(q["log_noise"][0])
+            th0 = model.pack(q["offset"][0], q["upper"][0],
+                             [bet[t][0] if t in bet else None for t in spec.terms],
+                             q["field"][0] if "field" in q else None,
+                             noise if spec.noise == parent.model.spec.noise else noise.mean(),
+                             float(q["rho"][0]))
+        post = sensor_posterior(model, th0, seed=seed + k, S=1000, draws=draws, mcmc=False,
+                                exact_hessian=False)
+        xs, lr = post.loo_draws()
+        if len(xs) > loo_draws:
+            j = rng.choice(len(xs), size=loo_draws, replace=False)
+            xs, lr = xs[j], lr[j]
+        ll = model.loglik_pointwise(xs)[:, sub]
+        elpd_i, kk = psis_loo(ll, lr)
+        return post, elpd_i, kk
+
+    current = ModelSpec()
+    post, elpd_cur, kk = fit(current, 0)
+    rows = {current.name: (_summary_row(current.name, elpd_cur, N, post, kk), elpd_cur)}
+    best_post = post
+    k = 1
+    for _ in range(max_terms):
+        trials = []
+        for f in feats:
+            spec = current.plus(f)
+            if spec.name in rows or (f in current.terms):
+                continue
+            p2, e2, kk2 = fit(spec, k, best_post)
+            k += 1
+            rows[spec.name] = (_summary_row(spec.name, e2, N, p2, kk2), e2)
+            d = e2 - elpd_cur
+            gain = N * float(np.mean(d))
+            se = float(np.sqrt(N * np.var(d, ddof=1) * (1 + (N - len(d)) / len(d))))
+            trials.append((gain, se, spec, p2, e2))
+        if not trials:
+            break
+        gain, se, spec, p2, e2 = max(trials, key=lambda r: r[0])
+        if gain <= max(MIN_GAIN, 2.0 * se):
+            break
+        current, best_post, elpd_cur = spec, p2, e2
+        feats = [f for f in feats if current.plus(f).name != current.name]
+    table = []
+    for name, (row, e) in rows.items():
+        d = e - elpd_cur
+        row = dict(row)
+        row["delta"] = N * float(np.mean(d))
+        row["delta_se"] = float(np.sqrt(N * np.var(d, ddof=1) * (1 + (N - len(d)) / len(d))))
+        row["chosen"] = name == current.name
+        table.append(row)
+    table.sort(key=lambda r: -r["elpd"])
+    # the chosen model on every epoch, from its mode on the subsample
+    model = SensorModel(current, full, priors, field_prior)
+    post = sensor_posterior(model, best_post.mode, seed=seed, draws=1000)
+    return ModelSelection(current, post, table, len(sub), time.perf_counter() - t0)

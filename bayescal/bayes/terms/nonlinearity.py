@@ -1,0 +1,31 @@
+"""Axis nonlinearity: a quadratic and a cubic term of each axis's own reading."""
+
+import numpy as np
+
+from bayescal.bayes.terms.base import Term
+
+__all__ = ["NONLINEARITY"]
+
+
+def _features(data):
+    x = np.asarray(data.x, float)
+    c = 0.5 * (x.max(axis=0) + x.min(axis=0))
+    h = np.maximum(0.5 * (x.max(axis=0) - x.min(axis=0)), 1e-9)
+    z = (x - c) / h                        # -1 .. 1 on each axis
+    f = np.zeros((len(x), 6, 3))
+    for a in range(3):
+        f[:, a, a] = h[a] * (z[:, a] ** 2 - np.mean(z[:, a] ** 2))
+        f[:, 3 + a, a] = h[a] * z[:, a] ** 3
+    return f
+
+
+def _prior_sd(data, priors):
+    return np.full(6, 0.01)               # 1 % of the axis's half range
+
+
+NONLINEARITY = Term(
+    name="nonlinearity",
+    about="axis nonlinearity: quadratic and cubic in each axis's reading (fraction of its range)",
+    n_params=6, features=_features, prior_sd=_prior_sd,
+    applicable=lambda data: data.n >= 100,
+    labels=tuple(f"{k}_{a}" for k in ("quadratic", "cubic") for a in "xyz"))

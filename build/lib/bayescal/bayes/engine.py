@@ -1,0 +1,294 @@
+"""The Bayesian calibration: seed, robust weights, sampling, and what is reported.
+
+:func:`sample_posterior` takes the least-squares seed, builds the joint array
+model of :mod:`bayescal.model`, finds its maximum and Laplace covariance,
+samples it with emcee (:mod:`bayescal.sampler`) and returns a
+:class:`~bayescal.calibfile.Calibration` whose every quantity has mean, sd and
+90 % HDI, together with the ArviZ posterior (all draws, derived quantities
+included).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import stats
+
+from bayescal.bayes.marginal import MarginalModel
+from bayescal.bayes.model import ArrayModel
+from bayescal.bayes.priors import priors_for
+from bayescal.bayes.sampler import laplace, run_until_converged
+from bayescal.calib.result import Calibration, derived_quantities
+from bayescal.calib.tensor import TENSOR_COLUMNS, tensor_operator_or_none
+from bayescal.calib.twostage import calibrate_ls
+
+__all__ = ["PosteriorResult", "robust_weights", "sample_posterior"]
+
+NU = 4.0            # Student-t degrees of freedom of the robust weights
+OUTLIER_P = 1e-4    # an epoch is an outlier when its residual is this improbable
+
+
+def robust_weights(e2, dof, nu=NU, p=OUTLIER_P, max_fraction=0.2):
+    """Student-t weights ``(nu + dof) / (nu + e2)`` for epochs beyond the chi2 quantile.
+
+    ``e2`` is first scaled so that its median is chi2(``dof``)'s median when it
+    is above it (a model that fits every epoch a little worse is misfit, not a
+    spike). Epochs below the ``1 - p`` quantile keep weight 1, so clean data are
+    left untouched; at most ``max_fraction`` of the epochs (the worst) are
+    down-weighted.
+    """
+    e2 = np.asarray(e2, float)
+    med = np.median(e2)
+    ref = stats.chi2.median(dof)
+    if med > ref:
+        e2 = e2 * (ref / med)
+    thr = stats.chi2.ppf(1.0 - p, dof)
+    k = int(max_fraction * len(e2))
+    if np.sum(e2 > thr) > k:
+        thr = max(thr, np.partition(e2, len(e2) - k - 1)[len(e2) - k - 1])
+    return np.where(e2 > thr, np.minimum(1.0, (nu + dof) / (nu + e2)), 1.0)
+
+
+def _implausible_seed(ls, priors, k=10.0):
+    """True when a least-squares seed lies more than ``k`` prior sds from the prior's centre."""
+    if not (np.all(np.isfinite(ls.offsets)) and np.all(np.isfinite(ls.matrices))
+            and np.all(np.isfinite(ls.noise))):
+        return True
+    for i, p in enumerate(priors):
+        sd_d, sd_o = p.entry_sd()
+        dm = ls.matrices[i] - np.eye(3)
+        off_diag = dm - np.diag(np.diag(dm))
+        if (np.any(np.abs(ls.offsets[i]) > k * p.offset_sd_nT)
+                or np.any(np.abs(np.diag(dm)) > k * sd_d) or np.any(np.abs(off_diag) > k * sd_o)
+                or np.linalg.det(ls.matrices[i]) <= 0):
+            return True
+    return False
+
+
+def _prior_seed(ls, priors):
+    """A seed at the prior's centre (no offset, identity matrices), the noise kept if sane."""
+    S = len(priors)
+    eye = np.repeat(np.eye(3)[None], S, axis=0)
+    noise = np.array([n if np.isfinite(n) and n > 0 else p.noise_median_nT
+                      for n, p in zip(ls.noise, priors, strict=True)])
+    return type(ls)(np.zeros((S, 3)), eye.copy(), eye.copy(), noise)
+
+
+def _phi_scale(mm, sig):
+    """Rough posterior sd of log noise sds and F."""
+    sc = np.full(mm.ndim, 1.0 / np.sqrt(3.0 * mm.N))
+    if mm.free_field:
+        sc[-1] = min(mm.base.field_prior[1], float(np.mean(sig)) * 10)
+    return sc
+
+
+def _per_draw_residuals(model, x, F, off, M, sig, positions, mask, field=None):
+    """Calibrated total-field RMS per sensor, tensor RMS and its noise floor, per draw.
+
+    Computed on a fixed subsample of the calibration recording's epochs (at most
+    2000) so the cost does not grow with the recording. ``field`` (D,) is each
+    draw's own total field when it is sampled: a draw's matrices scale with its
+    field, so its total-field residual is taken against that field, not against
+    the fixed site value (which would add |F_draw - F_site|, ~ the prior sd).
+    """
+    idx = np.flatnonzero(mask)
+    if len(idx) > 2000:
+        idx = idx[np.linspace(0, len(idx) - 1, 2000).astype(int)]
+    xs, Fs = x[idx], F[idx]
+    D = off.shape[0]
+    tmi = np.empty((D, model.S))
+    trms = np.full(D, np.nan)
+    floor = np.full(D, np.nan)
+    op, _ = tensor_operator_or_none(positions)
+    n = len(xs)
+    xs_t = np.ascontiguousarray(xs.transpose(1, 0, 2))     # (S, n, 3)
+    step = max(1, 200_000 // max(1, n * model.S))    # draws per batch (bounded memory)
+    for d0 in range(0, D, step):
+        sl = slice(d0, min(D, d0 + step))
+        Md = M[sl]
+        # b[d, s, n] = M[d, s] (x[n, s] - O[d, s]), as batched matrix products
+        b = xs_t[None] @ Md.transpose(0, 1, 3, 2) - np.einsum("dsab,dsb->dsa", Md,
+                                                              off[sl])[:, :, None, :]
+        Fd = Fs[None, None] if field is None else field[sl, None, None]
+        tmi[sl] = np.sqrt(np.mean((np.sqrt(np.sum(b * b, axis=3)) - Fd) ** 2, axis=2))
+        if op is not None:
+            g6 = b.transpose(0, 2, 1, 3).reshape(b.shape[0], n, -1) @ op.matrix6.T
+            trms[sl] = np.sqrt(np.mean(g6**2, axis=(1, 2)))
+    if op is not None:
+        floor = op.noise_floor(sig)
+    return tmi, trms, floor
+
+
+def _hdi(a, prob=0.9):
+    """Highest-density interval over the first axis (draws) via ArviZ."""
+    import arviz as az
+
+    return np.asarray(az.hdi(np.moveaxis(np.asarray(a, float), 0, -1), prob=prob))
+
+
+def _summary(draws):
+    """mean, sd and hdi90 of draws (D, ...)."""
+    return {"mean": draws.mean(axis=0), "sd": draws.std(axis=0, ddof=1), "hdi90": _hdi(draws)}
+
+
+@dataclass
+class PosteriorResult:
+    """What :func:`sample_posterior` returns: data only, no file layout, no messages.
+
+    Attributes
+    ----------
+    calibration : Calibration
+        Means, sds and 90 % HDIs of every quantity; ``diagnostics`` filled.
+    values : dict of str to ndarray
+        Every posterior variable's draws, flattened over chains, ``(C * D, ...)``.
+    chains : int
+    log_prob : ndarray (C, D)
+    attrs : dict
+        What the posterior file records about the run.
+    diagnostics : dict
+    warnings : list of str
+    """
+
+    calibration: Calibration
+    values: dict
+    chains: int
+    log_prob: np.ndarray
+    attrs: dict
+    diagnostics: dict
+    warnings: list = field(default_factory=list)
+
+
+def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, robust=True,
+                     max_seconds=300.0, max_steps=200_000, nwalkers=None, ess_min=400,
+                     rhat_max=1.01):
+    """Sample the joint posterior of an array calibration.
+
+    Parameters
+    ----------
+    x : ndarray (N, S, 3)
+        Raw readings (nT).
+    F : ndarray (N,)
+        Total field per epoch (``F_ref``) or the site value repeated.
+    array : ArrayConfig
+    ls : LSResult
+        The least-squares seed.
+    f_source : str
+        ``"F_ref"`` makes F known per epoch; otherwise the total field is sampled
+        with the array file's ``[field]`` value and sd as prior.
+    seed : int
+    progress : bool
+    robust : bool
+        Down-weight outlier epochs (spikes) with Student-t weights.
+    max_seconds, max_steps : sampling budget.
+
+    Returns
+    -------
+    PosteriorResult
+    """
+    names, ref = array.names, array.ref_index
+    priors = [priors_for(s.sensor_type, array.priors, array.path) for s in array.sensors]
+    free = f_source != "F_ref"
+    fprior = (array.field.total(), array.field.sd_nT)
+    if robust:
+        ls_r = calibrate_ls(x, F, ref, names, loss="soft_l1")
+        ls = ls_r if np.all(np.isfinite(ls_r.noise)) else ls
+    seed_warn = []
+    if _implausible_seed(ls, priors):
+        # the two-stage fit breaks where the attitudes do not span the sphere (a planar
+        # turn puts the ellipsoid's centre anywhere along the missing axis); the joint
+        # model, linearised about its centre, then converges about a wrong point. Start
+        # from the prior's centre instead and let the re-centring below find the mode.
+        ls = _prior_seed(ls, priors)
+        seed_warn.append("seed: the least-squares calibration is implausible under the prior "
+                         "(the attitudes do not determine it); the posterior was started from "
+                         "the prior's centre instead")
+    off = ls.offsets
+    M = ls.matrices
+    sig = np.maximum(ls.noise, 1e-6 * fprior[0])
+    Fc = fprior[0] if free else float(np.mean(F))
+    weights = np.ones(len(x))
+    base = ArrayModel(x, F, ref, (off, M), free, fprior, priors, mean_weights=1 / sig**2)
+    for it in range(3):
+        if robust and it < 2:
+            e2, dof = base.epoch_residuals(off, M, sig, Fc)
+            weights = robust_weights(e2, dof)
+        # re-centre the moments at the current estimate (the scalar term is exact
+        # to second order about the centre)
+        base = base.recentred(off, M, epoch_weights=weights, mean_weights=1 / sig**2)
+        mm = MarginalModel(base)
+        phi0 = np.concatenate([np.log(sig), [Fc] if free else []])
+        phi_map, cov = laplace(mm.log_prob, phi0, _phi_scale(mm, sig))
+        o, Mm = mm.conditional(phi_map[None])
+        off, M = o[0], Mm[0]
+        sig, Fv = mm.split(phi_map)
+        sig, Fc = sig[0], float(Fv[0])
+    base = base.recentred(off, M)
+    mm = MarginalModel(base)
+    phi_map, cov = laplace(mm.log_prob, phi_map, np.sqrt(np.diag(cov)))
+    rng = np.random.default_rng(seed)
+
+    def expand(phi_draws):
+        """Full parameter draws: log noise, F, and a conditional draw of the calibration."""
+        C, Dr, k = phi_draws.shape
+        flat = phi_draws.reshape(-1, k)
+        o, Mx = mm.conditional(flat, rng)
+        lin = np.concatenate([o.reshape(len(flat), -1), Mx.reshape(len(flat), -1)], axis=1)
+        return np.concatenate([flat, lin], axis=1).reshape(C, Dr, -1), (o, Mx)
+
+    pnames = ([f"log_noise[{s}]" for s in names] + (["field"] if free else [])
+              + [f"offset[{s},{a}]" for s in names for a in "xyz"]
+              + [f"matrix[{s},{r}{c}]" for s in names for r in "xyz" for c in "xyz"])
+    res = run_until_converged(mm.log_prob, phi_map, cov, pnames, seed=seed,
+                              nwalkers=nwalkers, max_steps=max_steps, max_seconds=max_seconds,
+                              rhat_max=rhat_max, ess_min=ess_min, progress=progress,
+                              expand=expand)
+    C, Dr, _ = res.draws.shape
+    off, M = res.extra
+    sig, Fd = mm.split(res.phi.reshape(C * Dr, -1))
+    if not free:
+        Fd = np.full(C * Dr, float(np.mean(F)))
+    der = derived_quantities(M)
+    keep = weights >= 0.5
+    if keep.sum() < 10:
+        keep = np.ones(len(weights), bool)
+    tmi, trms, floor = _per_draw_residuals(base, x, F, off, M, sig, array.positions, keep,
+                                           field=Fd if free else None)
+    q = {"offset_nT": off, "matrix": M, "noise_nT": sig, "field_total_nT": Fd, **der,
+         "tmi_rms_nT": tmi, "tensor_rms_nT_per_m": trms, "tensor_noise_floor_nT_per_m": floor}
+    sensors = {}
+    for i, s in enumerate(names):
+        sensors[s] = {k: _summary(q[k][:, i]) for k in ("offset_nT", "matrix", "scale",
+                                                         "nonorthogonality_deg",
+                                                         "misalignment_deg", "noise_nT")}
+    ftot = _summary(Fd) if free else {"mean": float(np.mean(F)), "sd": None, "hdi90": None}
+    cal = Calibration(array=array.name, reference=array.reference, names=list(names),
+                      positions=array.positions, offsets=off.mean(axis=0),
+                      matrices=M.mean(axis=0), field_total=ftot, sensors=sensors)
+    n_down = int(np.sum(weights < 0.5))
+    diag = {
+        "method": "bayes", "converged": res.converged, "rhat_max": round(res.rhat_max, 4),
+        "ess_bulk_min": int(res.ess_bulk_min), "ess_tail_min": int(res.ess_tail_min),
+        "mcse_rel_max": round(res.mcse_rel_max, 4), "autocorr_time_max": round(res.tau_max, 1),
+        "worst_parameter": res.worst, "draws": int(C * Dr), "walkers": int(C),
+        "steps": int(res.steps), "burn": int(res.burn), "thin": int(res.thin),
+        "acceptance": round(res.acceptance, 3), "sampling_seconds": round(res.seconds, 2),
+        "criteria": {"rhat_max": rhat_max, "ess_min": ess_min},
+        "robust": {"enabled": bool(robust), "downweighted_epochs": n_down,
+                   "student_t_nu": NU, "outlier_p": OUTLIER_P},
+    }
+    warns = list(seed_warn)
+    if n_down:
+        warns.append(f"spikes: {n_down} of {len(x)} epochs were down-weighted as outliers "
+                     "(robust likelihood); the residuals are computed without them")
+    if not res.converged:
+        warns.append(
+            f"convergence: the posterior did NOT converge within the budget ({res.steps} steps, "
+            f"{res.seconds:.0f} s): worst R-hat {res.rhat_max:.3f} ({res.worst}), bulk ESS "
+            f"{res.ess_bulk_min:.0f}, tail ESS {res.ess_tail_min:.0f}; record more epochs or "
+            "attitudes, or raise --max-seconds/--max-steps")
+    attrs = {"method": "bayes", "converged": int(res.converged), "reference": array.reference,
+             "array": array.name, "tensor_columns": ",".join(TENSOR_COLUMNS)}
+    cal.diagnostics = diag
+    return PosteriorResult(calibration=cal, values=q, chains=int(C), log_prob=res.log_prob,
+                           attrs=attrs, diagnostics=diag, warnings=warns)

@@ -1,0 +1,97 @@
+"""Default priors of the sensor errors, for fluxgate and MEMS sensors.
+
+The same numbers serve the simulator (errors drawn from the prior) and the
+Bayesian model (the prior it assumes), so an honesty study that draws arrays
+from the prior checks the calibration against what it claims. Every value can
+be overridden in the array file's ``[priors]`` table, e.g.::
+
+    [priors]
+    offset_sd_nT = 300.0
+    noise_median_nT = 2.0
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields, replace
+
+from bayescal.errors import InputError
+
+__all__ = ["Priors", "default_priors", "priors_for"]
+
+
+@dataclass(frozen=True)
+class Priors:
+    """Prior scales of one sensor's errors (all sds of zero-mean normals).
+
+    Attributes
+    ----------
+    offset_sd_nT : float
+        Total offset O = C_SF C_NO B_HI + B_m0 (bias and hard iron), per axis.
+    scale_sd : float
+        Scale factor error k - 1.
+    nonorth_sd_deg : float
+        Each of psi, theta, phi.
+    soft_iron_sd : float
+        Each independent entry of the symmetric soft-iron matrix K.
+    misalignment_sd_deg : float
+        Each component of the mounting rotation vector (non-reference sensors).
+    noise_median_nT, noise_log_sd : float
+        Log-normal prior of the noise sd per axis.
+    matrix_sd_scale : float
+        How many times wider than the physical errors the Bayesian model's
+        normal prior on matrix entries is (weakly informative by default).
+    """
+
+    offset_sd_nT: float
+    scale_sd: float
+    nonorth_sd_deg: float
+    soft_iron_sd: float
+    misalignment_sd_deg: float
+    noise_median_nT: float
+    noise_log_sd: float = 1.0
+    matrix_sd_scale: float = 3.0
+
+    def entry_sd(self):
+        """Prior sd of the off-diagonal and diagonal entries of M - I (dimensionless)."""
+        import math
+
+        rad = math.pi / 180.0
+        off = math.sqrt((self.nonorth_sd_deg * rad) ** 2 + (self.misalignment_sd_deg * rad) ** 2
+                        + self.soft_iron_sd ** 2)
+        diag = math.sqrt(self.scale_sd ** 2 + self.soft_iron_sd ** 2)
+        return diag * self.matrix_sd_scale, off * self.matrix_sd_scale
+
+
+_DEFAULTS = {
+    "fluxgate": Priors(offset_sd_nT=100.0, scale_sd=0.01, nonorth_sd_deg=0.2, soft_iron_sd=1e-3,
+                       misalignment_sd_deg=0.5, noise_median_nT=1.0),
+    "mems": Priors(offset_sd_nT=5000.0, scale_sd=0.05, nonorth_sd_deg=1.0, soft_iron_sd=0.02,
+                   misalignment_sd_deg=2.0, noise_median_nT=100.0),
+}
+
+
+def default_priors(sensor_type="fluxgate"):
+    """The documented default :class:`Priors` of a sensor type (``fluxgate`` or ``mems``)."""
+    try:
+        return _DEFAULTS[sensor_type]
+    except KeyError:
+        raise InputError(f"unknown sensor_type {sensor_type!r} (fluxgate or mems)") from None
+
+
+def priors_for(sensor_type="fluxgate", overrides=None, path=None):
+    """Default priors with the array file's ``[priors]`` overrides applied."""
+    base = default_priors(sensor_type)
+    overrides = dict(overrides or {})
+    known = {f.name for f in fields(Priors)}
+    for k, v in overrides.items():
+        if k not in known:
+            raise InputError(f"unknown key {k!r} in [priors] (allowed: {', '.join(sorted(known))})",
+                             path)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not v > 0:
+            raise InputError(f"[priors] {k} must be a positive number, got {v!r}", path)
+    return replace(base, **{k: float(v) for k, v in overrides.items()})
+
+
+def as_dict(p):
+    """The priors as a plain dict (for reports and diagnostics)."""
+    return asdict(p)

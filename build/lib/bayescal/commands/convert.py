@@ -1,0 +1,106 @@
+"""``bayescal convert``: a logger's CSV as a bayescal recording (and a one-sensor array file).
+
+The mapping from source columns, units and time stamps is described in
+:mod:`bayescal.convert`; every choice made is written to the output's
+``# key: value`` metadata lines, so the recording says where it came from.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+from bayescal.errors import InputError
+from bayescal.io.arrayfile import read_array
+from bayescal.io.convert import PRESETS, UNITS, array_toml, convert_file
+from bayescal.io.recording import write_recording
+
+
+def add_arguments(p):
+    """Add the verb's options."""
+    p.add_argument("input", metavar="IN.csv", help="the logger's CSV file")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.csv",
+                   help="bayescal recording to write")
+    p.add_argument("--preset", choices=sorted(PRESETS),
+                   help="defaults for a known logger: " + "; ".join(
+                       f"{k}: {v['about']}" for k, v in sorted(PRESETS.items())))
+    p.add_argument("--sensor", default="s1", metavar="NAME",
+                   help="sensor name of the output columns NAME_x,NAME_y,NAME_z (default s1)")
+    p.add_argument("--columns", metavar="x=COL,y=COL,z=COL",
+                   help="source columns of the three axes (names or 1-based numbers); "
+                        "default: the one x,y,z triple of the header")
+    tg = p.add_mutually_exclusive_group()
+    tg.add_argument("--time", metavar="COL", help="source time column (default: t, t_s, time, "
+                                                  "time_ms, ... when present)")
+    tg.add_argument("--rate", type=float, metavar="HZ",
+                    help="sample rate when there is no time column: t = i / HZ")
+    p.add_argument("--time-unit", choices=("s", "ms", "us"),
+                   help="unit of the time column (default from its name, else s)")
+    p.add_argument("--unit", metavar="|".join(UNITS),
+                   help="unit of the source field (default: the columns' suffix, e.g. _gauss)")
+    p.add_argument("--counts-per-gauss", type=float, metavar="N",
+                   help="with --unit counts: the sensor's sensitivity in LSB per gauss")
+    p.add_argument("--scale-nT", type=float, metavar="K", dest="scale_nT",
+                   help="multiply raw numbers by K to get nT (instead of --unit)")
+    p.add_argument("--f-ref", metavar="COL", help="source column of a scalar reference "
+                                                 "magnetometer, written as F_ref")
+    p.add_argument("--skip-lines", type=int, metavar="N",
+                   help="lines before the header (default: found automatically)")
+    p.add_argument("--keep", metavar="COL[,COL...]", default="",
+                   help="further numeric source columns to keep as extra columns")
+    p.add_argument("--skip-bad", action="store_true",
+                   help="skip bad rows (counted and listed) instead of stopping")
+    p.add_argument("--name", help="array name (default: the output file's name)")
+    p.add_argument("--array-out", metavar="ARRAY.toml",
+                   help="also write a one-sensor array file for the recording")
+    p.add_argument("--sensor-type", choices=("mems", "fluxgate"),
+                   help="for --array-out (default: the preset's, else mems for gauss or "
+                        "counts, fluxgate otherwise)")
+    p.add_argument("--field-nT", type=float, metavar="F", dest="field_nT",
+                   help="for --array-out: the site's total field (default: the median F_ref, "
+                        "else 50000 with a wide sd)")
+    p.add_argument("--field-sd-nT", type=float, metavar="SD", dest="field_sd_nT",
+                   help="for --array-out: the sd of --field-nT (default 100)")
+
+
+def _same(a, b):
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return os.path.abspath(a) == os.path.abspath(b)
+
+
+def run(args):
+    """Run the verb."""
+    for out in (args.output, args.array_out):
+        if out and _same(out, args.input):
+            raise InputError("the output would overwrite the input file", out)
+    if args.array_out and _same(args.array_out, args.output):
+        raise InputError("--array-out and -o name the same file", args.array_out)
+    name = args.name or os.path.splitext(os.path.basename(args.output))[0]
+    keep = [c.strip() for c in args.keep.split(",") if c.strip()]
+    conv = convert_file(
+        args.input, sensor=args.sensor, columns=args.columns, time=args.time, rate=args.rate,
+        time_unit=args.time_unit, unit=args.unit, counts_per_gauss=args.counts_per_gauss,
+        scale_nT=args.scale_nT, f_ref=args.f_ref, skip_lines=args.skip_lines,
+        preset=args.preset, keep=keep, skip_bad=args.skip_bad, name=name,
+        sensor_type=args.sensor_type)
+    rec = conv.recording
+    if args.array_out:
+        text = array_toml(name, conv.sensor, conv.sensor_type, args.field_nT, args.field_sd_nT,
+                          rec.f_ref, source=f"{args.output}, converted from {args.input}")
+    write_recording(rec, args.output)
+    for note in conv.notes:
+        print(f"bayescal convert: note: {note}", file=sys.stderr)
+    msg = (f"wrote {args.output} ({rec.n} epochs, sensor {conv.sensor}, {rec.metadata['unit']}"
+           f"{', F_ref' if rec.f_ref is not None else ''})")
+    if args.array_out:
+        try:
+            with open(args.array_out, "w", encoding="utf-8") as fh:
+                fh.write(text)
+        except OSError as exc:
+            raise InputError(f"cannot write: {exc.strerror or exc}", args.array_out) from None
+        read_array(args.array_out)  # what we wrote must read back
+        msg += f" and {args.array_out} ({conv.sensor_type})"
+    print(f"bayescal convert: {msg}", file=sys.stderr)
+    return 0

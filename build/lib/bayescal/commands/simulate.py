@@ -1,0 +1,63 @@
+"""``bayescal simulate``: a recording with known errors, and its truth."""
+
+from __future__ import annotations
+
+import sys
+
+from bayescal.errors import InputError
+from bayescal.io.arrayfile import read_array
+from bayescal.io.calibfile import write_calibration
+from bayescal.io.recording import write_recording
+from bayescal.simulate import ATTITUDES, simulate
+
+
+def _vec3(text, what):
+    try:
+        v = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise InputError(f"{what} must be three numbers x,y,z, got {text!r}") from None
+    if len(v) != 3:
+        raise InputError(f"{what} must be three numbers x,y,z, got {text!r}")
+    return v
+
+
+def add_arguments(p):
+    """Add the verb's options."""
+    p.add_argument("--array", required=True, help="array TOML file")
+    p.add_argument("--n", type=int, default=3000, help="number of epochs (default 3000)")
+    p.add_argument("--noise-nT", type=float, default=1.0, help="noise sd per axis (default 1)")
+    p.add_argument("--attitudes", choices=ATTITUDES, default="sphere")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--rate-hz", type=float, default=10.0, help="sample rate (default 10)")
+    p.add_argument("--drift-nT", type=float, default=0.0,
+                   help="field drift amplitude; adds an F_ref column")
+    p.add_argument("--spikes", type=float, default=0.0, help="fraction of epochs with a spike")
+    p.add_argument("--spike-nT", type=float, default=2000.0)
+    p.add_argument("--dipole-at", metavar="X,Y,Z", help="dipole position (m, world frame)")
+    p.add_argument("--dipole-moment", metavar="MX,MY,MZ", default="0,0,100",
+                   help="dipole moment (A m^2), default 0,0,100")
+    p.add_argument("-o", "--output", required=True, help="recording CSV to write")
+    p.add_argument("--truth", help="truth JSON to write (calibration-JSON shape)")
+
+
+def run(args):
+    """Run the verb."""
+    array = read_array(args.array)
+    if args.n < 10:
+        raise InputError(f"--n must be >= 10, got {args.n}")
+    if args.noise_nT < 0:
+        raise InputError("--noise-nT must be >= 0")
+    if not 0 <= args.spikes < 0.5:
+        raise InputError("--spikes must be a fraction in [0, 0.5)")
+    dipole = None
+    if args.dipole_at:
+        dipole = {"position_m": _vec3(args.dipole_at, "--dipole-at"),
+                  "moment_Am2": _vec3(args.dipole_moment, "--dipole-moment")}
+    sim = simulate(array, n=args.n, noise_nT=args.noise_nT, attitudes=args.attitudes,
+                   seed=args.seed, drift_nT=args.drift_nT, spikes=args.spikes,
+                   spike_nT=args.spike_nT, dipole=dipole, sample_rate_hz=args.rate_hz)
+    write_recording(sim.recording, args.output)
+    if args.truth:
+        write_calibration(sim.truth, args.truth)
+    print(f"wrote {args.output} ({args.n} epochs, {len(array.sensors)} sensors)", file=sys.stderr)
+    return 0

@@ -1,0 +1,1 @@
+"""Package data: the demo array (read with importlib.resources)."""

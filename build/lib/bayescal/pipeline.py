@@ -1,0 +1,232 @@
+"""The calibration pipeline: recording -> least-squares seed -> posterior -> result.
+
+:func:`calibrate` runs the seed paper's two-stage method
+(:mod:`bayescal.calib.twostage`) and, for ``method="bayes"``, uses it to seed
+the joint posterior of :mod:`bayescal.bayes`. It returns a
+:class:`CalibrationRun` (the :class:`~bayescal.calib.result.Calibration` with
+residuals, coverage diagnostics and warnings, and the posterior); callers turn
+it into messages and files.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from bayescal.calib.result import Calibration
+from bayescal.calib.tensor import tensor_operator_or_none
+from bayescal.calib.twostage import calibrate_ls, coverage_warnings, residuals
+from bayescal.errors import InputError
+
+__all__ = ["CalibrationRun", "calibrate", "field_for", "misfit_warnings", "single_thread_blas",
+           "static_noise"]
+
+MISFIT_RATIO = 1.5   # posterior noise above this many times the static noise is a misfit
+
+
+@dataclass
+class CalibrationRun:
+    """The result of :func:`calibrate`.
+
+    Attributes
+    ----------
+    calibration : Calibration
+        Point estimates and summaries, residuals, diagnostics and warnings.
+    posterior : xarray.DataTree or None
+        Every posterior draw (``method="bayes"``); None for ``"ls"``.
+
+    Unpacks as ``calibration, posterior = calibrate(...)``.
+    """
+
+    calibration: Calibration
+    posterior: object = None
+
+    def __iter__(self):
+        """Yield ``calibration`` then ``posterior``."""
+        yield self.calibration
+        yield self.posterior
+
+    @property
+    def warnings(self):
+        """The calibration's warnings (list of str)."""
+        return self.calibration.warnings
+
+
+def field_for(recording, array):
+    """The total field per epoch: ``F_ref`` when recorded, else the site value.
+
+    Returns
+    -------
+    F : ndarray (N,)
+    source : str
+        ``"F_ref"``, ``"value"`` or ``"IGRF"``.
+    """
+    if recording.f_ref is not None:
+        return np.asarray(recording.f_ref, float), "F_ref"
+    src = "value" if array.field.total_nT is not None else "IGRF"
+    return np.full(recording.n, array.field.total()), src
+
+
+
+@contextlib.contextmanager
+def single_thread_blas():
+    """Run the block with BLAS on one thread (threadpoolctl; restored afterwards).
+
+    The engine's linear algebra is many small problems (3 x 3 to ~60 x 60
+    matrices, batched over walkers, and moments of the epochs with ~40
+    columns): threads only add synchronisation, and on a loaded 2-core machine
+    OpenBLAS's spinning threads made the calibration of 100,000 epochs 3x
+    slower. ``BAYESCAL_BLAS_THREADS`` set keeps the threads as they are.
+    """
+    if os.environ.get("BAYESCAL_BLAS_THREADS"):
+        yield
+        return
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
+
+
+def static_noise(static, names, where=None):
+    """Per-sensor, per-axis noise sd (nT) of a recording at rest, after a linear detrend.
+
+    Parameters
+    ----------
+    static : Recording
+        The same sensors, not moved (e.g. ten minutes on a table).
+    names : list of str
+
+    Returns
+    -------
+    ndarray (S, 3)
+    """
+    x = static.stacked(names)
+    if len(x) < 10:
+        raise InputError(f"the static recording has {len(x)} rows; at least 10 are needed", where)
+    t = np.asarray(static.t, float)
+    A = np.column_stack([np.ones_like(t), t - t.mean()])
+    flat = x.reshape(len(x), -1)
+    coef, *_ = np.linalg.lstsq(A, flat, rcond=None)
+    res = flat - A @ coef
+    return (res.std(axis=0, ddof=2)).reshape(x.shape[1], 3)
+
+
+def misfit_warnings(cal, static_sd):
+    """Warnings where the calibration's noise clearly exceeds the noise at rest.
+
+    The static per-axis sds are taken into the output frame through the
+    calibration matrix (``M diag(s^2) M^T``) and compared, as an rms over the
+    axes, with the calibration's isotropic noise sd.
+
+    Returns
+    -------
+    at_rest : ndarray (S,)
+        The static noise in the output frame (nT).
+    warnings : list of str
+    """
+    at_rest = np.empty(len(cal.names))
+    warns = []
+    noise = cal.noise
+    for i, s in enumerate(cal.names):
+        M = cal.matrices[i]
+        at_rest[i] = float(np.sqrt(np.trace(M @ np.diag(static_sd[i] ** 2) @ M.T) / 3.0))
+        if np.isfinite(noise[i]) and noise[i] > MISFIT_RATIO * at_rest[i]:
+            warns.append(
+                f"misfit: sensor {s}: the calibration leaves {noise[i]:.3g} nT of noise, the "
+                f"sensor shows {at_rest[i]:.3g} nT at rest; unmodelled errors (nonlinearity, "
+                "temperature, timing, field not uniform)")
+    return at_rest, warns
+
+
+def calibrate(recording, array, method="bayes", seed=0, progress=False, static=None,
+              **bayes_options):
+    """Calibrate an array from a recording (see :func:`_calibrate`).
+
+    ``static`` (a :class:`~bayescal.recording.Recording` of the same sensors at
+    rest, optional) gives each sensor's noise independently of any fit: stored
+    as ``diagnostics["static_noise_nT"]`` (per axis, detrended) and compared with
+    the calibration's noise; a calibration that leaves more than
+    :data:`MISFIT_RATIO` times the noise at rest gets a ``misfit`` warning.
+    """
+    with single_thread_blas():
+        cal, posterior = _calibrate(recording, array, method, seed, progress, **bayes_options)
+        if static is not None:
+            sd = static_noise(static, array.names, getattr(static, "path", None))
+            at_rest, warns = misfit_warnings(cal, sd)
+            cal.diagnostics["static_noise_nT"] = {
+                s: [float(v) for v in sd[i]] for i, s in enumerate(array.names)}
+            cal.diagnostics["noise_vs_static"] = {
+                s: {"calibration_nT": float(cal.noise[i]), "at_rest_nT": float(at_rest[i]),
+                    "ratio": float(cal.noise[i] / at_rest[i]), "threshold": MISFIT_RATIO}
+                for i, s in enumerate(array.names)}
+            cal.warnings = list(cal.warnings) + warns
+    return CalibrationRun(cal, posterior)
+
+
+def _calibrate(recording, array, method="bayes", seed=0, progress=False, **bayes_options):
+    """Calibrate an array from a recording.
+
+    Parameters
+    ----------
+    recording : Recording
+    array : ArrayConfig
+    method : {"bayes", "ls"}
+    seed : int
+        Seed of the sampler (``bayes``).
+    progress : bool
+        Show a progress bar while sampling.
+    **bayes_options
+        Passed to :func:`bayescal.bayes.sample_posterior`.
+
+    Returns
+    -------
+    calibration : Calibration
+    posterior : xarray.DataTree or None
+        The ArviZ posterior (``bayes`` only).
+    """
+    if method not in ("bayes", "ls"):
+        raise InputError(f"unknown method {method!r} (bayes or ls)")
+    t0 = time.perf_counter()
+    names = array.names
+    x = recording.stacked(names)
+    F, fsrc = field_for(recording, array)
+    ref = array.ref_index
+    ls = calibrate_ls(x, F, ref, names)
+    cov, warns = coverage_warnings(x, ls.offsets, ls.uppers, names)
+    op, _ = tensor_operator_or_none(array.positions)
+    posterior = None
+    if method == "ls":
+        cal = Calibration.from_point(array.name, array.reference, names, array.positions,
+                                     ls.offsets, ls.matrices, float(np.mean(F)), noise=ls.noise)
+        diag = {"method": "ls", "converged": True}
+    else:
+        from bayescal.bayes.engine import sample_posterior
+        from bayescal.io.posterior import posterior_tree
+
+        post = sample_posterior(x, F, array, ls, f_source=fsrc, seed=seed, progress=progress,
+                                **bayes_options)
+        cal, diag = post.calibration, post.diagnostics
+        posterior = posterior_tree(post.values, post.chains, names, post.log_prob, post.attrs)
+        warns += post.warnings
+    F_res = F
+    if fsrc != "F_ref" and cal.field_total.get("mean") is not None:
+        F_res = np.full(len(F), float(cal.field_total["mean"]))  # the estimated site field
+    res = residuals(x, cal.offsets, cal.matrices, F_res, tensor_op=op)
+    cal.residuals = {"tmi_rms_nT": {k: dict(zip(names, map(float, v), strict=True))
+                                    for k, v in res["tmi_rms_nT"].items()}}
+    if op is not None:
+        cal.residuals["tensor_rms_nT_per_m"] = res["tensor_rms_nT_per_m"]
+        cal.residuals["tensor_noise_floor_nT_per_m"] = float(op.noise_floor(cal.noise))
+        cal.residuals["tensor_method"] = op.method
+    diag.update({"seconds": round(time.perf_counter() - t0, 3), "epochs": int(recording.n),
+                 "field_source": fsrc, "coverage": cov})
+    if recording.skipped:
+        diag["skipped_rows"] = len(recording.skipped)
+        warns.append(f"input: {len(recording.skipped)} bad rows skipped")
+    cal.diagnostics = {**diag, **{k: v for k, v in cal.diagnostics.items() if k not in diag}}
+    cal.warnings = warns
+    return cal, posterior

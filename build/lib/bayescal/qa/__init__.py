@@ -1,0 +1,1 @@
+"""Quality assurance: comparison of two array builds and acceptance against a spec."""

@@ -1,0 +1,84 @@
+"""The calibration report: an A4 PDF that says, page by page, what the calibration found.
+
+Pages, in order (each is skipped gracefully, with a note, when what it needs
+is absent):
+
+1. summary: array, date, method, the convergence verdict in large type, the
+   headline residuals (total field per sensor, uniform-field tensor, noise floor);
+2. attitude coverage: the reference sensor's field directions on the sphere and
+   each sensor's coverage, missing directions and poorly determined parameters;
+3. per sensor, a table of offset, scale, non-orthogonality, misalignment and
+   noise (mean, sd, 90 % HDI; "–" when absent, as for least squares);
+4. the total-field residual against time and as a histogram, raw and calibrated;
+5. convergence: R-hat and ESS per quantity and sensor, trace and rank plots;
+6. a corner plot of one sensor's main parameters from the posterior draws;
+7. the tensor elements over the recording with their calibration bands;
+8. every warning, in plain words.
+
+The page builders live in :mod:`bayescal.reportpages`; the numbers behind them
+in :mod:`bayescal.reportdata`.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from bayescal.io.draws import draws_from_point, draws_from_posterior
+from bayescal.report import pages as rp
+from bayescal.report.data import report_date
+from bayescal.report.layout import PdfDoc, fixed_date
+
+__all__ = ["write_report"]
+
+
+def write_report(path, cal, posterior=None, recording=None, array=None):
+    """Write the calibration report PDF.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The PDF to write, or a folder (``report.pdf`` is written in it).
+    cal : Calibration
+    posterior : xarray.DataTree, optional
+        The ArviZ posterior (``posterior.nc``) of a ``bayes`` calibration.
+    recording : Recording, optional
+        The calibration recording; without it the coverage map, the residual
+        series and the tensor bands are replaced by a note.
+    array : ArrayConfig, optional
+        The array description (for its sensor type and site field).
+
+    Returns
+    -------
+    str
+        The path written.
+    """
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        path = os.path.join(path, "report.pdf")
+    notes = []
+    if posterior is not None:
+        draws = draws_from_posterior(posterior, cal.names)
+    else:
+        draws = draws_from_point(cal)
+        if cal.method == "bayes":
+            notes.append("No posterior draws were given to the report: uncertainties come from "
+                         "calibration.json only, and the trace, pair and band plots are left out.")
+    if recording is None:
+        notes.append("No recording was given to the report: the coverage map, the residual "
+                     "series and the tensor over the recording are left out.")
+    date = report_date(cal, recording)
+    with np.errstate(invalid="ignore", divide="ignore"), PdfDoc(
+            path, title=f"calibration report, {cal.array}",
+            subject=f"Calibration of magnetometer array {cal.array} ({cal.method})",
+            date=fixed_date(date), date_text=date or "date not recorded") as doc:
+        rp.summary_page(doc, cal, draws, date, recording, array, notes)
+        rp.coverage_page(doc, cal, recording)
+        rp.parameter_pages(doc, cal)
+        rp.residual_pages(doc, cal, recording)
+        rp.convergence_pages(doc, cal, posterior, draws)
+        rp.pair_page(doc, cal, draws)
+        rp.tensor_page(doc, cal, draws, recording)
+        rp.warnings_page(doc, cal, notes)
+    return path

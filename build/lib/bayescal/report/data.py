@@ -1,0 +1,163 @@
+"""The numbers behind the report's pages, computed apart from any plotting.
+
+Residual series, tensor elements with their calibration bands, per-quantity
+convergence diagnostics and the report's date. Pure functions of a
+calibration, its draws and the recording.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from bayescal.calib.coverage import unit
+from bayescal.calib.tensor import TENSOR_COLUMNS, tensor_operator
+from bayescal.errors import InputError
+
+__all__ = [
+    "CONVERGENCE_QUANTITIES",
+    "ESS_MIN",
+    "RHAT_MAX",
+    "convergence_table",
+    "reference_directions",
+    "report_date",
+    "residual_series",
+    "tensor_bands",
+]
+
+RHAT_MAX = 1.01   # flag above (rank-normalised split R-hat; the usual ArviZ guidance)
+ESS_MIN = 400     # flag below (bulk and tail)
+CONVERGENCE_QUANTITIES = ("offset_nT", "scale", "nonorthogonality_deg", "misalignment_deg",
+                          "noise_nT")
+ARRAY_QUANTITIES = ("field_total_nT", "tensor_rms_nT_per_m")
+_DATE_KEYS = ("created", "date", "calibrated", "start", "started")  # acquire: started
+
+
+def report_date(cal, recording=None):
+    """The date of a calibration as text, or None when nothing records it.
+
+    Looks at the calibration's diagnostics and extra fields, then the
+    recording's metadata, for ``created``, ``date``, ``calibrated``, ``start`` or
+    ``started`` (what ``bayescal acquire`` writes).
+    """
+    for src in (cal.diagnostics or {}, cal.extra or {},
+                {} if recording is None else recording.metadata):
+        for k in _DATE_KEYS:
+            v = src.get(k)
+            if isinstance(v, str) and v.strip():
+                return v.strip()
+    return None
+
+
+def _field(cal, recording):
+    if recording.f_ref is not None:
+        return np.asarray(recording.f_ref, float), "F_ref column"
+    ft = (cal.field_total or {}).get("mean")
+    return np.full(recording.n, float(ft)), f"site field {float(ft):.1f} nT"
+
+
+def residual_series(cal, recording):
+    """Total-field residuals per epoch and sensor, raw and calibrated (point estimate).
+
+    Returns
+    -------
+    dict
+        ``t`` (N,), ``raw`` and ``calibrated`` (N, S) in nT, ``field`` (what F is).
+    """
+    x = recording.stacked(cal.names)
+    F, src = _field(cal, recording)
+    raw = np.linalg.norm(x, axis=2) - F[:, None]
+    cal_ = np.linalg.norm(cal.correct(x), axis=2) - F[:, None]
+    return {"t": np.asarray(recording.t, float), "raw": raw, "calibrated": cal_, "field": src}
+
+
+def reference_directions(cal, recording):
+    """Unit field directions seen by the reference sensor, in its corrected frame (N, 3)."""
+    i = cal.names.index(cal.reference)
+    x = recording.stacked([cal.reference])[:, 0]
+    return unit((x - cal.offsets[i]) @ cal.matrices[i].T)
+
+
+def tensor_bands(cal, draws, recording, n_draws=200, level=0.9, max_epochs=3000, seed=0):
+    """The tensor over a recording, with its calibration band from posterior draws.
+
+    Each draw (every sensor's offset and matrix) is a complete calibration;
+    applied to the same epochs it gives the band of the systematic error
+    (method.md 5). The noise, a per-epoch spread, is reported apart as the
+    floor sd per element.
+
+    Returns
+    -------
+    dict or None
+        ``t`` (n,), ``point`` (n, 6), ``lo``/``hi`` (n, 6) or None without draws,
+        ``floor_sd`` (6,), ``columns``, ``method``; None when the geometry gives no tensor.
+    """
+    try:
+        op = tensor_operator(cal.positions)
+    except InputError:
+        return None
+    n = recording.n
+    k = np.arange(n) if n <= max_epochs else np.linspace(0, n - 1, max_epochs).astype(int)
+    x = recording.stacked(cal.names)[k]
+    cols = list(TENSOR_COLUMNS)
+    ij = [("xyz".index(c[2]), "xyz".index(c[3])) for c in cols]
+
+    def six(G):
+        return np.stack([G[..., i, j] for i, j in ij], axis=-1)
+
+    point = six(op(cal.correct(x)))
+    lo = hi = None
+    if draws is not None and draws.sampled and draws.has("offset_nT") and draws.has("matrix"):
+        idx = draws.subsample(n_draws, seed)
+        O, M = draws["offset_nT"][idx], draws["matrix"][idx]
+        g = np.empty((len(idx), len(k), 6))
+        for d in range(len(idx)):
+            b = np.einsum("sij,nsj->nsi", M[d], x - O[d][None])
+            g[d] = six(op(b))
+        a = (1.0 - level) / 2.0
+        lo, hi = np.quantile(g, [a, 1.0 - a], axis=0)
+    noise = cal.noise
+    floor = op.noise_sd(noise) if np.all(np.isfinite(noise)) else np.full(6, np.nan)
+    return {"t": np.asarray(recording.t, float)[k], "point": point, "lo": lo, "hi": hi,
+            "floor_sd": floor, "columns": cols, "method": op.method}
+
+
+def _reduce(da, names, how):
+    v = np.asarray(da.values, float)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        if "sensor" in da.dims:
+            order = [list(map(str, da["sensor"].values)).index(s) for s in names]
+            v = np.moveaxis(v, da.dims.index("sensor"), 0)[order].reshape(len(names), -1)
+            return [float(how(r)) if np.any(np.isfinite(r)) else np.nan for r in v]
+        return float(how(v)) if np.any(np.isfinite(v)) else np.nan
+
+
+def convergence_table(posterior, names):
+    """R-hat (max) and bulk/tail ESS (min) per quantity and sensor, from ArviZ.
+
+    Returns
+    -------
+    dict
+        ``{quantity: {"rhat": [...] or x, "ess_bulk": ..., "ess_tail": ...}}``,
+        lists over ``names`` for per-sensor quantities; NaN where a quantity is
+        constant (the reference sensor's misalignment).
+    """
+    import arviz
+
+    post = posterior["posterior"]
+    want = [q for q in CONVERGENCE_QUANTITIES + ARRAY_QUANTITIES if q in post.data_vars]
+    if not want:
+        return {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = arviz.rhat(posterior, var_names=want)
+        eb = arviz.ess(posterior, var_names=want, method="bulk")
+        et = arviz.ess(posterior, var_names=want, method="tail")
+    out = {}
+    for q in want:
+        out[q] = {"rhat": _reduce(r[q], names, np.nanmax),
+                  "ess_bulk": _reduce(eb[q], names, np.nanmin),
+                  "ess_tail": _reduce(et[q], names, np.nanmin)}
+    return out
