@@ -29,6 +29,7 @@ VERBS = {
     "compare": "compare two calibrated array builds",
     "accept": "acceptance test of a calibrated build against a spec",
     "acquire": "record from a device over a serial port",
+    "export": "export a calibration to ArduPilot, PX4, magcal, MotionCal, C, ROS or JSON",
     "demo": "simulate, calibrate and report, in one go",
 }
 

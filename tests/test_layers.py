@@ -2,7 +2,7 @@
 
 Layers, top to bottom (a module may import its own layer or any lower one)::
 
-    commands, cli  ->  report  ->  qa, acquire  ->  pipeline, simulate  ->  io
+    commands, cli  ->  report, export  ->  qa, acquire  ->  pipeline, simulate  ->  io
     ->  bayes  ->  calib  ->  errors, _version, data
 """
 
@@ -15,7 +15,7 @@ PKG = pathlib.Path(__file__).resolve().parents[1] / "bayescal"
 
 LAYERS = [
     {"commands", "cli", "__main__"},
-    {"report"},
+    {"report", "export"},
     {"qa", "acquire"},
     {"pipeline", "simulate"},
     {"io"},

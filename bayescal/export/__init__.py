@@ -1,0 +1,131 @@
+"""Export a calibration to the formats that flight stacks and tools read.
+
+A pluggable family, like emcee's moves: each target is an
+:class:`~bayescal.export.base.Exporter` subclass in its own module, registered
+by name in :data:`FORMATS`; :func:`export_calibration` drives any of them and
+measures, on raw readings, how far the target's corrected field is from
+bayescal's (:class:`~bayescal.export.base.ExportLoss`).
+
+=========== ======================================== ========== ==========
+format      target, formula                          units      holds
+=========== ======================================== ========== ==========
+ardupilot   ``mat * (raw + COMPASS_OFS)``            milligauss symmetric
+px4         ``S * (raw - CAL_MAGn_OFF)``             gauss      symmetric
+magcal      MATLAB ``C = (D - b) * A``               uT         full
+motioncal   ``invW * (raw - V)``                     uT         symmetric
+c-header    ``SOFT_IRON * (raw - HARD_IRON)``        nT         full
+ros-yaml    ``scaling * (field - bias)``             T          full
+json        ``M * (raw - O)``                        nT         full
+=========== ======================================== ========== ==========
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from bayescal._version import __version__
+from bayescal.errors import InputError
+from bayescal.export.base import (
+    FORMATS,
+    ExportResult,
+    SensorExport,
+    export_loss,
+    register,
+    sphere_readings,
+)
+
+__all__ = ["FORMATS", "export_calibration", "get_exporter", "register"]
+
+
+def _load_all():
+    from bayescal.export import (  # noqa: F401  (each module registers itself)
+        ardupilot,
+        cheader,
+        jsonfmt,
+        magcal,
+        motioncal,
+        px4,
+        rosyaml,
+    )
+
+
+def get_exporter(name):
+    """The exporter registered as ``name``; InputError naming the known ones otherwise."""
+    _load_all()
+    if name not in FORMATS:
+        raise InputError(f"unknown export format {name!r}; known: {', '.join(sorted(FORMATS))}")
+    return FORMATS[name]()
+
+
+def export_calibration(cal, fmt, raw=None, source=None, sensors=None):
+    """Export a calibration in format ``fmt`` and measure what it costs.
+
+    Parameters
+    ----------
+    cal : Calibration
+    fmt : str
+        A name in :data:`FORMATS`.
+    raw : ndarray, shape (N, S, 3), optional
+        Raw readings of every sensor of ``cal`` (the calibration recording).
+        Without them, the loss is measured on a full sphere of field
+        directions at the calibration's total field.
+    source : str, optional
+        What ``raw`` is (for the notes).
+    sensors : list of str, optional
+        Sensors to export, in the target's order (default: all, in the
+        calibration's order, cut at what the target holds).
+
+    Returns
+    -------
+    ExportResult
+    """
+    exporter = get_exporter(fmt)
+    names = list(cal.names)
+    chosen = list(sensors) if sensors else list(names)
+    for s in chosen:
+        if s not in names:
+            raise InputError(f"--sensor {s!r} is not in the calibration ({', '.join(names)})")
+    if len(set(chosen)) != len(chosen):
+        raise InputError("a sensor is named twice in --sensor")
+    left_out = []
+    if exporter.max_sensors is not None and len(chosen) > exporter.max_sensors:
+        if sensors:
+            raise InputError(f"{fmt} holds at most {exporter.max_sensors} sensors, "
+                             f"{len(chosen)} were asked for")
+        chosen, left_out = chosen[:exporter.max_sensors], chosen[exporter.max_sensors:]
+    F = cal.field_total.get("mean") if isinstance(cal.field_total, dict) else None
+    F = float(F) if F is not None and np.isfinite(F) else 50000.0
+    exporter.field_nT = F
+    exporter.cal = cal
+    if raw is None:
+        source = f"a full sphere of field directions at {F:.0f} nT (no recording given)"
+    out = []
+    for k, s in enumerate(chosen):
+        i = names.index(s)
+        O, M = cal.offsets[i], cal.matrices[i]
+        if np.linalg.det(M) <= 0:
+            raise InputError(f"sensor {s!r}: the correction matrix has det <= 0", cal.path)
+        params = exporter.params(O, M)
+        x = raw[:, i, :] if raw is not None else sphere_readings(O, M, F)
+        loss = export_loss(exporter, params, O, M, x, source or "the recording")
+        out.append(SensorExport(name=s, index=k, params=params, loss=loss))
+    notes = [f"bayescal {__version__} export ({fmt}) of {cal.path or 'a calibration'}",
+             f"array {cal.array!r}, method {cal.method}, reference sensor {cal.reference}",
+             "bayescal's model: B = M (x - O), nT, in the reference sensor's frame",
+             exporter.description]
+    head = len(notes)
+    if exporter.symmetric:
+        notes.append("this target holds only a symmetric matrix: exported is S of the polar "
+                     "decomposition M = R S (|S y| = |M y|: the total field is kept; R is lost)")
+    notes += [e.loss.line(e.name) for e in out]
+    for e in out:
+        notes += exporter.check(e)
+    for s in left_out:
+        notes.append(f"{s}: not exported ({fmt} holds {exporter.max_sensors} sensors; "
+                     "choose them with --sensor)")
+    if not cal.converged:
+        notes.append("WARNING: this calibration did not converge")
+    text = exporter.render(out, notes)
+    return ExportResult(text=text, sensors=out, notes=notes, left_out=left_out,
+                        messages=notes[head:])
+
