@@ -1,0 +1,69 @@
+"""The shared parts of the export family: the polar factor, the loss, the sphere readings."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bayescal.export import export_calibration
+from bayescal.export.base import (
+    export_loss,
+    float32_text,
+    polar_symmetric,
+    rotation_angle_deg,
+    sphere_readings,
+)
+from bayescal.export.cheader import CHeader
+
+
+def _rot(axis, deg):
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    t = np.radians(deg)
+    return np.eye(3) + np.sin(t) * K + (1 - np.cos(t)) * K @ K
+
+
+def test_polar_recovers_a_known_rotation_and_symmetric_factor():
+    rng = np.random.default_rng(4)
+    S0 = np.eye(3) + 0.03 * rng.normal(size=(3, 3))
+    S0 = 0.5 * (S0 + S0.T)
+    R0 = _rot([1, -2, 0.5], 1.7)
+    R, S = polar_symmetric(R0 @ S0)
+    assert np.allclose(R, R0, atol=1e-12) and np.allclose(S, S0, atol=1e-12)
+    assert rotation_angle_deg(R) == pytest.approx(1.7, abs=1e-9)
+    y = rng.normal(size=(50, 3)) * 50000
+    assert np.allclose(np.linalg.norm(y @ S.T, axis=1), np.linalg.norm(y @ (R0 @ S0).T, axis=1))
+
+
+def test_sphere_readings_calibrate_onto_the_sphere():
+    M = np.array([[1.01, 0.002, -0.001], [0.0, 0.99, 0.003], [0.0, 0.0, 1.02]])
+    O = np.array([120.0, -40.0, 7.0])
+    x = sphere_readings(O, M, 51000.0, n=500)
+    B = (x - O) @ M.T
+    assert np.allclose(np.linalg.norm(B, axis=1), 51000.0)
+    assert np.abs(B.mean(axis=0)).max() < 51000.0 * 0.01  # directions cover the sphere
+
+
+def test_float32_text_reads_back_as_the_float32():
+    for v in (0.993715079373344, -31.18686885362564, 1e-7, 54000.48):
+        assert np.float32(float32_text(v)) == np.float32(v)
+
+
+def test_loss_of_a_lossless_target_is_rounding_only():
+    M = _rot([0, 0, 1], 2.0) @ np.diag([1.01, 0.98, 1.0])
+    O = np.array([10.0, 20.0, -30.0])
+    x = sphere_readings(O, M, 50000.0, n=300)
+    ex = CHeader()
+    loss = export_loss(ex, ex.params(O, M), O, M, x, "test")
+    assert loss.vector_rms_nT < 1e-9 and loss.rotation_deg == 0
+
+
+def test_symmetric_target_loss_is_the_rotation(cross_cal_ls):
+    """On a full sphere, |(R^T - I) B| rms is 2 sin(theta/2) |B| sqrt(2/3) for a rotation theta."""
+    res = export_calibration(cross_cal_ls, "px4")
+    F = cross_cal_ls.field_total["mean"]
+    for e in res.sensors:
+        th = np.radians(e.loss.rotation_deg)
+        expect = 2 * np.sin(th / 2) * F * np.sqrt(2 / 3)
+        assert e.loss.vector_rms_nT == pytest.approx(expect, rel=0.02)
+        assert e.loss.total_rms_nT < 0.05
