@@ -4,8 +4,9 @@ Writes to standard output, or to ``-o FILE`` (never over the calibration or an
 input). The target's formula, units and what it cannot hold are comment lines
 of the file where the format has comments; the loss (rms of ``|B_exported -
 B_bayescal|`` in nT, per sensor) is always printed on stderr. It is measured
-on ``--recording`` (the calibration recording: give it) or, without one, on a
-full sphere of field directions at the calibration's total field.
+on the calibration recording: ``--recording``, or else the one CSV beside
+``calibration.json`` with its sensors and its number of epochs, or else (none
+found) a full sphere of field directions at the calibration's total field.
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ def add_arguments(p):
                    help="file to write (default: standard output)")
     p.add_argument("--recording", metavar="REC.csv",
                    help="the calibration recording: the loss of the export is measured on its "
-                        "epochs (default: a full sphere of field directions)")
+                        "epochs (default: the one CSV beside calibration.json with its sensors "
+                        "and epoch count, else a full sphere of field directions)")
     p.add_argument("--sensor", action="append", metavar="NAME",
                    help="a sensor to export, in the target's order (repeat; default: all, cut "
                         "at what the target holds)")
@@ -88,6 +90,17 @@ def run(args):
         raw, source = rec.stacked(cal.names), f"the recording {args.recording}"
         if rec.skipped:
             print(f"skipped {len(rec.skipped)} bad rows: {rec.skip_summary()}", file=sys.stderr)
+    else:
+        from bayescal.export.locate import find_recording
+
+        hit = find_recording(cal)
+        if hit is not None:
+            path, rec = hit
+            raw = rec.stacked(cal.names)
+            source = f"the recording {path} (found beside the calibration)"
+            protected.append(("the recording", path))
+            if args.output:
+                _check_output(args.output, protected)
     res = export_calibration(cal, args.format, raw=raw, source=source, sensors=args.sensor)
     for n in res.messages:
         print(f"export: {n}", file=sys.stderr)

@@ -203,6 +203,11 @@ class Exporter:
         ``S`` is exported and the rotation ``R`` is lost).
     comment : str or None
         The target's line-comment marker (None: the format has no comments).
+    field_nT : float
+        The calibration's total field (set by ``export_calibration``), for
+        targets that store it (magcal ``expmfs``, MotionCal ``B``).
+    cal : Calibration or None
+        The calibration being exported (set by ``export_calibration``).
     """
 
     name = ""
@@ -210,6 +215,8 @@ class Exporter:
     max_sensors = None
     symmetric = False
     comment = "#"
+    field_nT = 50000.0
+    cal = None
 
     def params(self, offset_nT, matrix):
         """The target's numbers (as text-rounded floats) for ``B = M (x - O)``."""

@@ -43,7 +43,6 @@ class Json(Exporter):
     name = "json"
     description = "json: B = matrix * (raw - offset_nT), nT (the full matrix is held)"
     comment = None
-    cal = None
 
     def params(self, offset_nT, matrix):
         return {"offset_nT": np.array(offset_nT, float), "matrix": np.array(matrix, float)}

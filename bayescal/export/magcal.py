@@ -35,7 +35,6 @@ class MagCal(Exporter):
     description = ("MATLAB magcal: C = (D - b) * A, D and C row vectors in uT; A = M^T, b = O "
                    "(the full matrix is held)")
     comment = "%"
-    field_nT = 50000.0
 
     def params(self, offset_nT, matrix):
         A = np.asarray(matrix, float).T

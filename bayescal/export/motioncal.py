@@ -56,11 +56,9 @@ class MotionCal(Exporter):
     description = ("MotionCal: Bc = invW * (Bs - V), uT, invW symmetric (6 numbers in the packet); "
                    "float32")
     symmetric = True
-    field_nT = 50000.0
 
     def params(self, offset_nT, matrix):
         _, S = polar_symmetric(matrix)
-        S = 0.5 * (S + S.T)
         return {"V": _f32(np.asarray(offset_nT) / NT_PER_UT),
                 "invW": np.array(_f32(S)).reshape(3, 3),
                 "B": float(float32_text(self.field_nT / NT_PER_UT))}

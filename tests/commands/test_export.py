@@ -45,10 +45,36 @@ def test_stdout_is_the_file(folder, fmt, capsys, tmp_path):
     assert "loss" in cap.err and "nT" in cap.err  # the loss is always said on stderr
 
 
-def test_without_recording_a_full_sphere(folder, capsys):
+def test_the_recording_beside_is_found(folder, capsys):
     assert main(["export", str(folder), "--format", "ardupilot"]) == 0
     cap = capsys.readouterr()
+    assert f"3000 epochs of the recording {folder / 'rec.csv'} (found beside" in cap.out
+    assert "found beside" in cap.err
+
+
+def test_without_a_recording_a_full_sphere(folder, tmp_path, capsys):
+    (tmp_path / "calibration.json").write_bytes((folder / "calibration.json").read_bytes())
+    short = tmp_path / "short.csv"  # same sensors, other epoch count: not the recording
+    lines = (folder / "rec.csv").read_text(encoding="utf-8").splitlines()
+    short.write_text("\n".join(lines[:500]) + "\n", encoding="utf-8")
+    assert main(["export", str(tmp_path), "--format", "ardupilot"]) == 0
+    cap = capsys.readouterr()
     assert "full sphere of field directions" in cap.out and "full sphere" in cap.err
+
+
+def test_two_candidates_no_guess(folder, tmp_path, capsys):
+    (tmp_path / "calibration.json").write_bytes((folder / "calibration.json").read_bytes())
+    for name in ("a.csv", "b.csv"):
+        (tmp_path / name).write_bytes((folder / "rec.csv").read_bytes())
+    assert main(["export", str(tmp_path), "--format", "px4"]) == 0
+    assert "full sphere" in capsys.readouterr().err
+
+
+def test_never_overwrites_the_recording_found(folder, capsys):
+    before = (folder / "rec.csv").read_bytes()
+    assert main(["export", str(folder), "--format", "json", "-o", str(folder / "rec.csv")]) == 2
+    one_line_error(capsys, "refusing to overwrite the recording")
+    assert (folder / "rec.csv").read_bytes() == before
 
 
 def test_missing_folder(tmp_path, capsys):
