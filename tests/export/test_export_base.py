@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -67,3 +69,35 @@ def test_symmetric_target_loss_is_the_rotation(cross_cal_ls):
         expect = 2 * np.sin(th / 2) * F * np.sqrt(2 / 3)
         assert e.loss.vector_rms_nT == pytest.approx(expect, rel=0.02)
         assert e.loss.total_rms_nT < 0.05
+
+
+def test_identifiers_are_valid_and_unique():
+    from bayescal.export.cheader import c_identifier
+    from bayescal.export.rosyaml import ros_name
+
+    taken = []
+    for name in ("s-1", "s_1", "1st", "mag x"):
+        ident = c_identifier(name, taken)
+        assert re.fullmatch(r"[A-Z_][A-Z0-9_]*", ident) and ident not in taken
+        taken.append(ident)
+    assert ros_name("9 axis") == "s9_axis"
+
+
+def test_yaml_floats_have_a_dot():
+    from bayescal.export.rosyaml import yaml_float
+
+    for v in (3e-08, 1e20, -2e-9, 0.5, 1.0):
+        s = yaml_float(v)
+        assert "." in s.split("e")[0] and float(s) == v
+
+
+def test_ardupilot_says_when_offsets_are_beyond_its_limit(cross_cal_ls):
+    import copy
+
+    cal = copy.deepcopy(cross_cal_ls)
+    cal.offsets[0] = [250000.0, 0.0, 0.0]  # 2500 mG
+    res = export_calibration(cal, "ardupilot")
+    assert any("COMPASS_OFFS_MAX" in n and n.startswith("s1") for n in res.messages)
+    assert "COMPASS_OFS_X -2500" in res.text
+    res = export_calibration(cross_cal_ls, "ardupilot")
+    assert not any("COMPASS_OFFS_MAX" in n for n in res.messages)
