@@ -34,7 +34,9 @@ from bayescal.export.base import (
     sphere_readings,
 )
 
-__all__ = ["FORMATS", "export_calibration", "get_exporter", "register"]
+__all__ = ["FORMATS", "MOUNTING_DEG", "export_calibration", "get_exporter", "register"]
+
+MOUNTING_DEG = 10.0  #: a lost rotation beyond this is a mounting orientation, and said so
 
 
 def _load_all():
@@ -120,6 +122,10 @@ def export_calibration(cal, fmt, raw=None, source=None, sensors=None):
     notes += [e.loss.line(e.name) for e in out]
     for e in out:
         notes += exporter.check(e)
+        if exporter.symmetric and e.loss.rotation_deg > MOUNTING_DEG:
+            notes.append(f"{e.name}: its axes are {e.loss.rotation_deg:.0f} deg from the output "
+                         "frame (a mounting orientation?): the numbers are in its own axes; "
+                         "the target's orientation setting must hold that rotation")
     for s in left_out:
         notes.append(f"{s}: not exported ({fmt} holds {exporter.max_sensors} sensors; "
                      "choose them with --sensor)")

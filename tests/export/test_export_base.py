@@ -101,3 +101,16 @@ def test_ardupilot_says_when_offsets_are_beyond_its_limit(cross_cal_ls):
     assert "COMPASS_OFS_X -2500" in res.text
     res = export_calibration(cross_cal_ls, "ardupilot")
     assert not any("COMPASS_OFFS_MAX" in n for n in res.messages)
+
+
+def test_a_sensor_mounted_rotated_is_said(cross_cal_ls):
+    import copy
+
+    cal = copy.deepcopy(cross_cal_ls)
+    cal.matrices[1] = _rot([0, 0, 1], 90.0) @ cal.matrices[1]  # s2 turned 90 deg about z
+    res = export_calibration(cal, "px4")
+    e = res.sensors[1]
+    assert e.loss.rotation_deg == pytest.approx(90.0, abs=1.5)
+    assert e.loss.vector_rms_nT > 0.5 * cal.field_total["mean"]  # the loss says it, too
+    assert any(n.startswith("s2: its axes are 9") for n in res.messages)
+    assert not any("its axes are" in n for n in export_calibration(cross_cal_ls, "px4").messages)
