@@ -11,9 +11,11 @@ ArduPilot corrects a compass (``AP_Compass_Backend::correct_field``) as::
 so the offsets are added (``OFS = -O``), in milligauss (1 mG = 100 nT), and the
 matrix is symmetric: the polar factor ``S`` of ``M = R S`` is exported. The
 parameters are float32. Compasses are ``COMPASS_*`` (first), ``COMPASS_*2``,
-``COMPASS_*3``; ArduPilot holds three. The raw field is rotated by
-``COMPASS_ORIENT`` (or ``AHRS_ORIENTATION`` for an internal compass) *before*
-this correction, so these numbers hold with ``COMPASS_ORIENT = 0``.
+``COMPASS_*3``; ArduPilot holds three. ArduPilot rotates the raw field (the
+driver's board orientation, then ``COMPASS_ORIENT`` for an external compass or
+``AHRS_ORIENTATION`` for an internal one) *before* this correction: the
+numbers hold for readings in the axes the recording was made in, i.e. with
+the orientation settings under which the recording's axes are ArduPilot's.
 """
 
 from __future__ import annotations
@@ -39,7 +41,8 @@ class ArduPilot(Exporter):
     name = "ardupilot"
     description = ("ArduPilot: field_mG = mat * (COMPASS_SCALE * (raw_mG + COMPASS_OFS)), "
                    "mat symmetric from COMPASS_DIA (diagonal) and COMPASS_ODI (XY, XZ, YZ); "
-                   "1 mG = 100 nT; float32; for COMPASS_ORIENT = 0 and no motor compensation")
+                   "1 mG = 100 nT; float32; raw in the recording's axes (orientation applied "
+                   "before), no motor compensation")
     max_sensors = 3
     symmetric = True
 
