@@ -188,7 +188,9 @@ class ModelSelection:
     table : list of dict
         Every model tried: ``model``, ``elpd``, ``se``, ``delta`` and ``delta_se``
         (against the chosen model), ``p_loo``, ``khat`` (approximation check),
-        ``loo_khat_bad`` (share of epochs with Pareto k > 0.7), ``noise_nT``, ``rho``.
+        ``loo_khat_bad`` (share of epochs with Pareto k > 0.7), ``noise_nT``, ``rho``;
+        ``unreliable`` when the model's Laplace approximation failed its PSIS check
+        (such a model is never chosen).
     epochs_used : int
         Epochs in the LOO subsample.
     """
@@ -281,8 +283,7 @@ def select_model(data, priors, field_prior, start, seed=0, max_terms=3, loo_epoc
                              q["field"][0] if "field" in q else None,
                              noise if spec.noise == parent.model.spec.noise else noise.mean(),
                              float(q["rho"][0]))
-        post = sensor_posterior(model, th0, seed=seed + k, S=1000, draws=draws, mcmc=False,
-                                exact_hessian=False)
+        post = sensor_posterior(model, th0, seed=seed + k, S=1000, draws=draws, mcmc=False)
         xs, lr = post.loo_draws()
         if len(xs) > loo_draws:
             j = rng.choice(len(xs), size=loo_draws, replace=False)
@@ -305,6 +306,9 @@ def select_model(data, priors, field_prior, start, seed=0, max_terms=3, loo_epoc
             p2, e2, kk2 = fit(spec, k, best_post)
             k += 1
             rows[spec.name] = (_summary_row(spec.name, e2, N, p2, kk2), e2)
+            if not p2.converged:  # its approximation failed the PSIS check: its LOO is not sound
+                rows[spec.name][0]["unreliable"] = True
+                continue
             d = e2 - elpd_cur
             gain = N * float(np.mean(d))
             se = float(np.sqrt(N * np.var(d, ddof=1) * (1 + (N - len(d)) / len(d))))
