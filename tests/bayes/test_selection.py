@@ -65,7 +65,7 @@ def test_nonlinearity_model_intervals_hold_the_truth(nonlinear_case):
 
 
 def test_clean_data_keep_the_base_model():
-    data, O, _ = one_sensor(n=1200, seed=5)
+    data, _, _ = one_sensor(n=1200, seed=5)
     sel = select_model(data, priors_for("fluxgate"), (F0, 20.0), _start(data), seed=2,
                        max_terms=1, candidates=["nonlinearity", "ar1", "drift"])
     assert sel.chosen.name == "base"
