@@ -65,7 +65,7 @@ def _coefficients(sel):
     out = {}
     m, sd = post.draws.mean(axis=0), post.draws.std(axis=0, ddof=1)
     for j, name in enumerate(model.names):
-        if "." in name or name == "atanh_rho" or name.startswith("log_noise"):
+        if "." in name or name in ("atanh_rho", "fref_offset_nT") or name.startswith("log_n"):
             out[name] = {"mean": float(m[j]), "sd": float(sd[j])}
     if model.spec.ar1:
         rho = np.tanh(post.draws[:, model.names.index("atanh_rho")])
@@ -125,8 +125,9 @@ def choose_models(recording, array, priors, F, f_known, seed_offsets, seed_upper
                            seed=seed + 101 * i, max_terms=max_terms)
         per[s] = sel
         post = sel.posterior
-        diag[s] = {"chosen": sel.chosen.name, "candidates": ["axis-noise", "ar1",
-                                                            *applicable_terms(data)],
+        diag[s] = {"chosen": sel.chosen.name,
+                   "candidates": ["axis-noise", "ar1", *(["fref-offset"] if f_known else []),
+                                  *applicable_terms(data)],
                    "table": [{k: (round(v, 3) if isinstance(v, float) else v)
                               for k, v in row.items()} for row in sel.table],
                    "loo_epochs": sel.epochs_used, "path": post.path,

@@ -267,13 +267,19 @@ def select_model(data, priors, field_prior, start, seed=0, max_terms=3, loo_epoc
     N = data.n
     sub = np.sort(rng.choice(N, size=min(N, loo_epochs), replace=False))
     feats = list(candidates) if candidates is not None else (
-        ["axis-noise", "ar1", *applicable_terms(data)])
+        ["axis-noise", "ar1", *(["fref-offset"] if data.f_known else []),
+         *applicable_terms(data)])
     off0, U0, s0 = start
 
     def fit(spec, k, parent=None):
         model = SensorModel(spec, data, priors, field_prior)
         if parent is None:
-            th0 = model.pack(off0, U0, noise=s0, field_nT=field_prior[0])
+            # the least-squares seed, or the prior's centre where that is better: with
+            # narrow coverage the seed can be a far-away giant ellipsoid through the patch
+            starts = [model.pack(off0, U0, noise=s0, field_nT=field_prior[0]),
+                      model.pack(np.zeros(3), np.eye(3), noise=s0, field_nT=field_prior[0])]
+            modes = [model.fit_map(t0)[0] for t0 in starts]
+            th0 = modes[int(np.argmax(model.log_prob(np.array(modes))))]
         else:  # nested models: start from the parent's mode, the new feature at zero
             q = parent.model.unpack(parent.mode[None])
             bet = dict(zip(parent.model.spec.terms, q["betas"], strict=True))
@@ -283,6 +289,8 @@ def select_model(data, priors, field_prior, start, seed=0, max_terms=3, loo_epoc
                              q["field"][0] if "field" in q else None,
                              noise if spec.noise == parent.model.spec.noise else noise.mean(),
                              float(q["rho"][0]))
+            if "fref_offset" in q:
+                th0[model.names.index("fref_offset_nT")] = q["fref_offset"][0]
         post = sensor_posterior(model, th0, seed=seed + k, S=1000, draws=draws, mcmc=False)
         xs, lr = post.loo_draws()
         if len(xs) > loo_draws:

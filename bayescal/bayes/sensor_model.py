@@ -35,7 +35,9 @@ __all__ = ["ModelSpec", "SensorModel"]
 
 _IU = np.triu_indices(3)
 _OFF = [(0, 1), (0, 2), (1, 2)]
-_CHUNK = 2_000_000  # draws x epochs per block of the vectorised likelihood
+_CHUNK = 2_000_000
+#: Prior sd of the constant between an F_ref column and the field at the sensor (nT).
+FREF_OFFSET_SD_NT = 1000.0  # draws x epochs per block of the vectorised likelihood
 
 
 @dataclass(frozen=True)
@@ -50,26 +52,34 @@ class ModelSpec:
         One noise sd for the three axes, or one per axis.
     ar1 : bool
         AR(1) correlated residuals.
+    fref_offset : bool
+        A constant between the ``F_ref`` column and the field at the sensor (a
+        scalar reference mounted elsewhere on the platform sees another field).
     """
 
     terms: tuple = ()
     noise: str = "iso"
     ar1: bool = False
+    fref_offset: bool = False
 
     @property
     def name(self):
         """A short label, e.g. ``"base"`` or ``"axis-noise+ar1+nonlinearity"``."""
         parts = (["axis-noise"] if self.noise == "axis" else []) + (["ar1"] if self.ar1 else [])
-        parts += list(self.terms)
+        parts += (["fref-offset"] if self.fref_offset else []) + list(self.terms)
         return "+".join(parts) if parts else "base"
 
     def plus(self, feature):
-        """The spec with one more feature (a term name, ``"axis-noise"`` or ``"ar1"``)."""
+        """The spec plus one feature: a term name, ``axis-noise``, ``ar1`` or ``fref-offset``."""
+        from dataclasses import replace
+
         if feature == "axis-noise":
-            return ModelSpec(self.terms, "axis", self.ar1)
+            return replace(self, noise="axis")
         if feature == "ar1":
-            return ModelSpec(self.terms, self.noise, True)
-        return ModelSpec((*self.terms, feature), self.noise, self.ar1)
+            return replace(self, ar1=True)
+        if feature == "fref-offset":
+            return replace(self, fref_offset=True)
+        return replace(self, terms=(*self.terms, feature))
 
 
 @dataclass
@@ -104,6 +114,8 @@ class SensorModel:
             names += [f"{t}.{lab}" for lab in TERMS[t].labels]
         if not self.data.f_known:
             names.append("log_field_nT")
+        elif self.spec.fref_offset:
+            names.append("fref_offset_nT")
         names += ([f"log_noise_{a}" for a in "xyz"] if self.spec.noise == "axis"
                   else ["log_noise"])
         if self.spec.ar1:
@@ -142,6 +154,9 @@ class SensorModel:
         if not self.data.f_known:
             out["field"] = np.exp(th[:, k])
             k += 1
+        elif self.spec.fref_offset:
+            out["fref_offset"] = th[:, k]
+            k += 1
         out["log_noise"] = th[:, k:k + self.n_noise]
         k += self.n_noise
         out["rho"] = np.tanh(th[:, k]) if self.spec.ar1 else np.zeros(D)
@@ -156,6 +171,8 @@ class SensorModel:
             parts.append(np.zeros(TERMS[t].n_params) if b is None else b)
         if not self.data.f_known:
             parts.append([np.log(self.field_prior[0] if field_nT is None else field_nT)])
+        elif self.spec.fref_offset:
+            parts.append([0.0])
         s = np.broadcast_to(np.asarray(1.0 if noise is None else noise, float), (self.n_noise,))
         parts.append(np.log(s))
         if self.spec.ar1:
@@ -189,6 +206,8 @@ class SensorModel:
         g2 = u[0, 2] * n0 + u[1, 2] * n1 + u[2, 2] * n2
         gn2 = g0 * g0 + g1 * g1 + g2 * g2
         F = p["field"][:, None] if "field" in p else np.asarray(self.data.F)[sl][None]
+        if "fref_offset" in p:
+            F = F + p["fref_offset"][:, None]
         d = (nb - F) / np.sqrt(gn2)
         if self.spec.noise != "axis":
             return d, None
@@ -239,6 +258,8 @@ class SensorModel:
         if "field" in p:
             mu, sd = np.log(self.field_prior[0]), self.field_prior[1] / self.field_prior[0]
             lp += -0.5 * ((np.log(p["field"]) - mu) / sd) ** 2    # log-normal site field
+        if "fref_offset" in p:
+            lp += -0.5 * (p["fref_offset"] / FREF_OFFSET_SD_NT) ** 2
         mu = np.log(pr.noise_median_nT)
         lp += -0.5 * np.sum(((p["log_noise"] - mu) / pr.noise_log_sd) ** 2, axis=1)
         if self.spec.ar1:
@@ -278,6 +299,8 @@ class SensorModel:
         if not self.data.f_known:
             mu, sd = np.log(self.field_prior[0]), self.field_prior[1] / self.field_prior[0]
             res.append([(theta_cal[k] - mu) / sd])
+        elif self.spec.fref_offset:
+            res.append([theta_cal[k] / FREF_OFFSET_SD_NT])
         return np.concatenate([np.ravel(r) for r in res])
 
     def fit_map(self, theta0, iterations=4):
@@ -333,6 +356,8 @@ class SensorModel:
         gn = np.linalg.norm(g, axis=0)
         G = U @ g
         Fk = p["field"][0] if "field" in p else np.asarray(self.data.F)
+        if "fref_offset" in p:
+            Fk = Fk + p["fref_offset"][0]
         d = (nb - Fk) / gn
         Q = (G - n * gn**2) / nb                                   # (3, N)
 
@@ -353,6 +378,8 @@ class SensorModel:
                 cols.append(col(-(U @ f[:, q, :])))
         if not self.data.f_known:
             cols.append(col(np.zeros_like(b), 0.0, Fk * np.ones_like(nb)))
+        elif self.spec.fref_offset:
+            cols.append(col(np.zeros_like(b), 0.0, np.ones_like(nb)))
         J = np.column_stack(cols)
         _, w = self.displacement(p)
         sd = np.broadcast_to(self._sd(p, w)[0], (len(J),))
@@ -367,6 +394,8 @@ class SensorModel:
             dp.append(1.0 / TERMS[t].prior_sd(self.data, pr))
         if not self.data.f_known:
             dp.append([self.field_prior[0] / self.field_prior[1]])
+        elif self.spec.fref_offset:
+            dp.append([1.0 / FREF_OFFSET_SD_NT])
         return np.vstack([J, np.diag(np.concatenate([np.ravel(v) for v in dp]))])
 
     def _update_noise(self, theta):
