@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Benchmark of ``bayescal acquire``: the highest sustained rate of 4-sensor lines without loss.
 
-Over a pty the fake device (scripts/fake_device.py) sends lines of the
+Over a pty the fake device (bayescal.acquire.fakedevice) sends lines of the
 cross4-demo array (a time stamp and 12 numbers, about 120 bytes) at each target
 rate for ``--seconds`` s to ``bayescal acquire`` running as a separate process,
 as it would with hardware. The device never waits for the reader: bytes that do
@@ -20,7 +20,6 @@ the device time stamps run ahead of real time, so the t-jump check is off).
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import subprocess
 import sys
 import tempfile
@@ -31,16 +30,13 @@ from pathlib import Path
 import numpy as np
 import serial
 
+from bayescal.acquire import fakedevice as fd
 from bayescal.acquire.session import acquire
 from bayescal.io.arrayfile import read_array
 from bayescal.io.recording import read_recording
 
 ROOT = Path(__file__).resolve().parent.parent
 ARRAY = ROOT / "data" / "cross4-demo.toml"
-_spec = importlib.util.spec_from_file_location("fake_device", ROOT / "scripts" / "fake_device.py")
-fd = importlib.util.module_from_spec(_spec)
-sys.modules.setdefault("fake_device", fd)
-_spec.loader.exec_module(fd)
 
 
 def bench_pty(rate, seconds, array, tmp, seed=0):

@@ -1,13 +1,12 @@
 """Acquisition over a pty, loop:// and socket:// (bayescal.acquire, bayescal acquire).
 
-A fake device (scripts/fake_device.py) runs in a thread of the test process;
+A fake device (bayescal.acquire.fakedevice) runs in a thread of the test process;
 the SIGINT and exit-status tests run ``bayescal acquire`` as a subprocess.
 Every wait is bounded, so a failing test fails instead of hanging.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import io
 import os
 import signal
@@ -21,6 +20,7 @@ import numpy as np
 import pytest
 import serial
 
+from bayescal.acquire import fakedevice as fd
 from bayescal.acquire.session import NO_DATA_EXIT, StopFlag, acquire
 from bayescal.acquire.status import CoverageTracker, StatusLine
 from bayescal.errors import AcquisitionError, InputError
@@ -29,10 +29,6 @@ from bayescal.io.recording import read_recording
 
 ROOT = Path(__file__).resolve().parents[2]
 ARRAY_PATH = ROOT / "data" / "cross4-demo.toml"
-_spec = importlib.util.spec_from_file_location("fake_device", ROOT / "scripts" / "fake_device.py")
-fd = importlib.util.module_from_spec(_spec)
-sys.modules.setdefault("fake_device", fd)
-_spec.loader.exec_module(fd)
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs ptys (POSIX)")
 
