@@ -43,10 +43,13 @@ first line end are a partial line unless the port had been quiet for
 How it ends
 -----------
 At ``duration`` s, after ``samples`` good lines, when the reference sensor's
-field directions cover the ``coverage`` fraction of the sphere, on Ctrl-C or a
+field directions cover the ``coverage`` fraction of the sphere, with
+``until_spec`` when the guidance predicts that the acceptance spec passes, on Ctrl-C or a
 :class:`StopFlag`, when the device hangs up (pyserial raises, as a closed pty or
 an unplugged adapter does) or when it sends nothing for ``idle_timeout`` s. In
 every case the rows so far are kept and :class:`AcquisitionResult` says why.
+With ``guide``, :mod:`bayescal.acquire.live` advises which way to turn next
+(redrawn in place on a terminal, else a line per second to ``plain_stream``).
 ``bayescal acquire`` exits 0 when at least one row was recorded and
 :data:`NO_DATA_EXIT` (4) when none was.
 """
@@ -55,8 +58,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import os
-import re
-import struct
 import threading
 import time
 from collections import Counter
@@ -64,14 +65,16 @@ from dataclasses import dataclass
 
 import serial
 
-try:
-    import fcntl
-    import termios
-except ImportError:  # pragma: no cover - not on Windows
-    fcntl = termios = None
-
 from bayescal._version import __version__
-from bayescal.acquire.status import CoverageTracker, RateMeter, StatusLine, format_missing
+from bayescal.acquire.live import GuidanceWorker, guidance_summary, screen_lines
+from bayescal.acquire.port import READ_TIMEOUT_S, _error_text, _waiting, open_port
+from bayescal.acquire.status import (
+    CoverageTracker,
+    PlainStatus,
+    RateMeter,
+    StatusLine,
+    format_missing,
+)
 from bayescal.acquire.wire import LineSplitter, Rejection, layout_from_array, parse_line
 from bayescal.errors import AcquisitionError, BayescalError, InputError
 from bayescal.io.recording import header_lines
@@ -92,7 +95,6 @@ NO_DATA_EXIT = 4
 SYNC_GAP_S = 0.1
 REFRESH_S = 0.25
 FSYNC_S = 1.0
-READ_TIMEOUT_S = 0.05
 MAX_T_LEAD_S = 5.0
 _FMT = "{:.12g}".format
 
@@ -138,7 +140,8 @@ class AcquisitionResult:
     missing : list of str
         Principal directions not seen yet.
     stop : str
-        ``duration``, ``samples``, ``coverage``, ``interrupted``, ``hangup`` or ``idle``.
+        ``duration``, ``samples``, ``coverage``, ``spec``, ``interrupted``, ``hangup`` or
+        ``idle``.
     message : str
         How it ended, in words.
     output, rejected_log : str
@@ -146,6 +149,8 @@ class AcquisitionResult:
     port : str
     t_source : str or None
         ``device`` or ``host`` (None when nothing was recorded).
+    guidance : Guidance or None
+        The last guidance update (with ``guide``).
     """
 
     samples: int
@@ -160,6 +165,7 @@ class AcquisitionResult:
     rejected_log: str
     port: str
     t_source: str | None = None
+    guidance: object = None
 
     @property
     def n_rejected(self):
@@ -177,8 +183,9 @@ class AcquisitionResult:
                     f"stopped: {self.message}; nothing written (check --baud and the array "
                     "file's [acquisition] columns)")
         cov = f"coverage {self.coverage:.0%} ({format_missing(self.missing)})"
+        guided = guidance_summary(self.guidance)
         return (f"{self.output}: {self.samples} samples in {self.duration_s:.1f} s "
-                f"({self.rate_hz:.1f} Hz), {rej}, {cov}; stopped: {self.message}")
+                f"({self.rate_hz:.1f} Hz), {rej}, {cov}{guided}; stopped: {self.message}")
 
 
 def default_rejected_log(output):
@@ -213,64 +220,6 @@ def check_output(output, force=False, rejected_log=None):
         if os.path.isdir(rejected_log):
             raise InputError("is a folder, not a log file", rejected_log)
         _check_dir(rejected_log, "rejected-lines log")
-
-
-def _error_text(exc):
-    """A short reason from a pyserial or OS error."""
-    errno_ = getattr(exc, "errno", None)
-    if isinstance(errno_, int) and errno_ > 0:
-        text = os.strerror(errno_)
-        if errno_ == 13:
-            text += " (is the user in the dialout group?)"
-        elif errno_ in (11, 16):
-            text += " (in use by another program?)"
-        return text
-    msg = " ".join(str(exc).split())
-    if "returned no data" in msg:  # pyserial's words for a port that went away
-        return "disconnected"
-    msg = re.sub(r"^could not (open|configure) port( \S+)?: ", "", msg, flags=re.IGNORECASE)
-    m = re.search(r"\[Errno -?\d+\] ([^:']+)|\(\d+, '([^']+)'\)", msg)
-    if m:
-        msg = m.group(1) or m.group(2)
-    if msg == os.strerror(25):
-        msg += " (not a serial port?)"
-    return msg.strip() or type(exc).__name__
-
-
-def _waiting(ser):
-    """Bytes ready to read without blocking (at least a guess of 1 when any are).
-
-    pyserial's ``in_waiting`` is exact for device paths, ptys and ``loop://``,
-    but only 0 or 1 for ``socket://``; reading a socket one byte per call is
-    too slow for a kHz stream, so ask the socket itself (``FIONREAD``). Reading
-    no more than is ready keeps each read to one system call, so a hang-up
-    cannot discard bytes already taken in by a half-finished read.
-    """
-    n = ser.in_waiting
-    sock = getattr(ser, "_socket", None)
-    if n == 1 and sock is not None and fcntl is not None:
-        try:
-            buf = fcntl.ioctl(sock.fileno(), termios.FIONREAD, b"\0\0\0\0")
-            n = max(1, struct.unpack("i", buf)[0])
-        except (OSError, ValueError):
-            n = 1
-    return n
-
-
-def open_port(url, baudrate=115200, timeout=READ_TIMEOUT_S):
-    """Open a port with ``serial.serial_for_url`` (locked: a second reader would steal bytes).
-
-    Raises
-    ------
-    AcquisitionError
-        One line naming the port, when it cannot be opened.
-    """
-    if url.startswith("socket://") and not re.match(r"socket://[^/:]+:\d+", url):
-        raise AcquisitionError(f"cannot open port {url}: a socket:// URL needs host:port")
-    try:
-        return serial.serial_for_url(url, baudrate=baudrate, timeout=timeout, exclusive=True)
-    except (serial.SerialException, OSError, ValueError) as exc:
-        raise AcquisitionError(f"cannot open port {url}: {_error_text(exc)}") from None
 
 
 class _Recorder:
@@ -361,7 +310,8 @@ def _validate(duration, samples, coverage, idle_timeout, baudrate):
 def acquire(port, array, output, *, baudrate=115200, duration=None, samples=None, coverage=None,
             rejected_log=None, idle_timeout=10.0, force=False, status_stream=None, live=None,
             stop=None, on_open=None, read_timeout=READ_TIMEOUT_S, layout=None,
-            max_t_lead=MAX_T_LEAD_S):
+            max_t_lead=MAX_T_LEAD_S, guide=False, spec=None, until_spec=False, guide_file=None,
+            on_guidance=None, plain_stream=None, guide_every=1.0):
     """Record from a device until a stop condition; keep everything received.
 
     Parameters
@@ -404,6 +354,11 @@ def acquire(port, array, output, *, baudrate=115200, duration=None, samples=None
         2 % (``t-jump``): a line garbled on the wire into a far-future ``t``
         would otherwise make every later line fail the increasing-``t`` check.
         None or 0: no check (a replay faster than real time).
+    guide, spec, until_spec, guide_file, on_guidance, guide_every
+        Guidance about every ``guide_every`` s (:class:`~bayescal.acquire.live.GuidanceWorker`),
+        aimed at ``spec``; ``until_spec``: stop when the spec is predicted to pass.
+    plain_stream : file-like, optional
+        When the status is not live: one plain status line per second goes here.
 
     Returns
     -------
@@ -417,6 +372,10 @@ def acquire(port, array, output, *, baudrate=115200, duration=None, samples=None
         The port cannot be opened, or the recording cannot be written.
     """
     _validate(duration, samples, coverage, idle_timeout, baudrate)
+    if until_spec and spec is None:
+        raise InputError("--until-spec needs --spec SPEC.toml")
+    if (spec is not None or until_spec or guide_file) and not guide:
+        raise InputError("--spec, --until-spec and --guide-file need the guidance (--guide)")
     layout = layout or layout_from_array(array)
     output = os.fspath(output)
     rejected_log = os.fspath(rejected_log) if rejected_log else default_rejected_log(output)
@@ -429,6 +388,9 @@ def acquire(port, array, output, *, baudrate=115200, duration=None, samples=None
     t_open = clock()
     started = _utc_now()
     status = StatusLine(status_stream, live)
+    plain = PlainStatus(None if status.live else plain_stream)
+    worker = (GuidanceWorker(array, spec, guide_every, guide_file, on_guidance) if guide
+              else None)
     meta = {"array": array.name, "acquired-from": url, "baud": str(baudrate),
             "started": started, "acquired-by": f"bayescal {__version__} acquire"}
     rec = _Recorder(output, force, meta)
@@ -498,18 +460,28 @@ def acquire(port, array, output, *, baudrate=115200, duration=None, samples=None
         if first_t is None:
             first_t, first_rx = t_val, now
         cov.add(res.values[3 * ref: 3 * ref + 3])
+        if worker is not None:
+            worker.add(res.values)
 
     def refresh(now, final=False):
-        need_cov = final or status.live or coverage is not None
+        need_cov = final or status.live or coverage is not None or plain.stream is not None
         if need_cov:
             cov.update()
-        if status.live and not final:
+        if (status.live or plain.stream is not None) and not final:
             hz = rate.mark(now, n)
-            status.show(f"{now - t_open:6.1f} s  {n} samples  {hz:6.1f} Hz  "
-                        f"{log.counts.total()} rejected  coverage {cov.fraction:4.0%}  "
-                        f"{format_missing(cov.missing)}")
+            line = (f"{now - t_open:6.1f} s  {n} samples  {hz:6.1f} Hz  "
+                    f"{log.counts.total()} rejected  coverage {cov.fraction:4.0%}  "
+                    f"{format_missing(cov.missing)}")
+            if status.live and worker is None:
+                status.show(line)
+            elif status.live:
+                status.show_lines(screen_lines(line, worker))
+            else:
+                plain.show_lines(screen_lines(line, worker), now)
 
     try:
+        if worker is not None:
+            worker.start()
         if on_open is not None:
             on_open(ser)
         status.say(f"acquiring from {url} at {baudrate} baud into {output} (Ctrl-C to stop)")
@@ -547,6 +519,8 @@ def acquire(port, array, output, *, baudrate=115200, duration=None, samples=None
                     refresh(now)
                     if coverage is not None and cov.fraction >= coverage:
                         stop_kind, message = "coverage", f"--coverage {coverage:g} reached"
+                    if until_spec and worker.spec_passes():
+                        stop_kind, message = "spec", worker.spec_message()
         except KeyboardInterrupt:
             stop_kind, message = "interrupted", "interrupted (Ctrl-C)"
         now = clock()
@@ -555,6 +529,8 @@ def acquire(port, array, output, *, baudrate=115200, duration=None, samples=None
                 handle(raw, now)
         refresh(now, final=True)
     finally:
+        if worker is not None:
+            worker.stop()
         status.clear()
         end = _utc_now()
         try:
@@ -571,4 +547,5 @@ def acquire(port, array, output, *, baudrate=115200, duration=None, samples=None
     return AcquisitionResult(samples=n, rejected=log.counts, duration_s=elapsed, rate_hz=hz,
                              coverage=cov.fraction, missing=list(cov.missing), stop=stop_kind,
                              message=message, output=output, rejected_log=rejected_log,
-                             port=url, t_source=t_source)
+                             port=url, t_source=t_source,
+                             guidance=worker.latest if worker is not None else None)

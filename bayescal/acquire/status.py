@@ -7,8 +7,11 @@ midpoint of the running minimum and maximum on each axis) before normalising;
 readings closer to that centre than ``min_radius`` of the expected field (an
 array that has not turned yet, or noise) count as no direction at all.
 
-:class:`StatusLine` redraws one line on a terminal (``\\r``) a few times a
-second and stays silent on anything else.
+:class:`StatusLine` redraws one line (:meth:`StatusLine.show`) or a block of
+a few lines (:meth:`StatusLine.show_lines`, ANSI cursor-up and erase) on a
+terminal a few times a second and stays silent on anything else;
+:class:`PlainStatus` is the line-per-second log for anything that is not a
+terminal.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ import numpy as np
 
 from bayescal.calib.coverage import coverage_fraction, missing_directions
 
-__all__ = ["CoverageTracker", "RateMeter", "StatusLine", "format_missing"]
+__all__ = ["CoverageTracker", "PlainStatus", "RateMeter", "StatusLine", "format_missing"]
 
 
 class CoverageTracker:
@@ -133,6 +136,7 @@ class StatusLine:
                 live = False
         self.live = bool(live) and stream is not None
         self._shown = False
+        self._height = 0  # lines of the block drawn by show_lines
 
     def show(self, text):
         """Redraw the line with ``text`` (cut to the terminal width)."""
@@ -143,8 +147,23 @@ class StatusLine:
         self.stream.flush()
         self._shown = True
 
+    def show_lines(self, lines):
+        """Redraw a block of lines in place (each cut to the terminal width)."""
+        if not self.live:
+            return
+        width = max(20, shutil.get_terminal_size((100, 24)).columns - 1)
+        up = f"\x1b[{self._height}F" if self._height else "\r"
+        self.stream.write(up + "".join(ln[:width] + "\x1b[K\n" for ln in lines) + "\x1b[J")
+        self.stream.flush()
+        self._height = len(lines)
+        self._shown = False
+
     def clear(self):
-        """Erase the line (before a final message)."""
+        """Erase the line or the block (before a final message)."""
+        if self.live and self._height:
+            self.stream.write(f"\x1b[{self._height}F\x1b[J")
+            self.stream.flush()
+            self._height = 0
         if self.live and self._shown:
             self.stream.write("\r\x1b[K")
             self.stream.flush()
@@ -156,3 +175,27 @@ class StatusLine:
             self.clear()
             self.stream.write(text + "\n")
             self.stream.flush()
+
+
+class PlainStatus:
+    """The status as one plain line every ``every`` seconds (a log, a pipe, a file).
+
+    Parameters
+    ----------
+    stream : file-like or None
+        Nothing is written when None.
+    every : float
+    """
+
+    def __init__(self, stream, every=1.0):
+        self.stream = stream
+        self.every = float(every)
+        self._next = None
+
+    def show_lines(self, lines, now):
+        """Write ``lines`` joined on one line, if ``every`` s have passed since the last one."""
+        if self.stream is None or (self._next is not None and now < self._next):
+            return
+        self._next = now + self.every
+        self.stream.write(" | ".join(" ".join(ln.split()) for ln in lines) + "\n")
+        self.stream.flush()

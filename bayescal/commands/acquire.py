@@ -6,10 +6,16 @@ a stop condition, Ctrl-C, SIGTERM, the device hanging up or going silent); 4
 recording is written; the rejected lines, if any, are in the side log); 2 for
 bad arguments, an output that exists without ``--force``, or a port that
 cannot be opened.
+
+On a terminal (stderr) the live status is a few lines redrawn in place: samples,
+rate, rejected lines, coverage, the fit, the target's sd and what to do next.
+Otherwise a plain status line goes to stdout once a second and stderr gets
+only the final summary.
 """
 
 from __future__ import annotations
 
+import argparse
 import signal
 import sys
 
@@ -38,6 +44,15 @@ def add_arguments(p):
                    help="reject a line whose device time stamp runs more than S s (+2 %%) ahead "
                         f"of the host clock (default {MAX_T_LEAD_S:g}; 0: no check, for a "
                         "replay faster than real time)")
+    p.add_argument("--guide", action=argparse.BooleanOptionalAction, default=True,
+                   help="advise, about every second, which way to turn the array next, with the "
+                        "live fit and the target's posterior sd (default on; --no-guide: off)")
+    p.add_argument("--spec", metavar="SPEC.toml",
+                   help="aim the guidance at the acceptance spec's requirement closest to failing")
+    p.add_argument("--until-spec", action="store_true",
+                   help="stop when the spec is predicted to pass with its probability")
+    p.add_argument("--guide-file", metavar="PATH",
+                   help="also write each guidance update to PATH as JSON")
     p.add_argument("--force", action="store_true",
                    help="overwrite an existing recording (replaced when the first good line "
                         "arrives, so a session that receives nothing leaves it as it was)")
@@ -68,6 +83,15 @@ def run(args):
         raise InputError(f"--timeout must be >= 0 s, got {args.timeout}")
     if args.max_t_lead < 0:
         raise InputError(f"--max-t-lead must be >= 0 s, got {args.max_t_lead}")
+    spec = None
+    if args.spec:
+        from bayescal.qa.accept import read_spec
+
+        spec = read_spec(args.spec)
+    if args.until_spec and spec is None:
+        raise InputError("--until-spec needs --spec SPEC.toml")
+    if (spec is not None or args.guide_file) and not args.guide:
+        raise InputError("--spec and --guide-file need the guidance: drop --no-guide")
     stop = StopFlag()
     old = _install_handlers(stop)
     try:
@@ -75,7 +99,9 @@ def run(args):
                          duration=args.duration, samples=args.samples, coverage=args.coverage,
                          rejected_log=args.rejected_log, idle_timeout=args.timeout,
                          force=args.force, status_stream=sys.stderr, stop=stop,
-                         max_t_lead=args.max_t_lead)
+                         max_t_lead=args.max_t_lead, guide=args.guide, spec=spec,
+                         until_spec=args.until_spec, guide_file=args.guide_file,
+                         plain_stream=sys.stdout)
     finally:
         for sig, h in old.items():
             signal.signal(sig, h)
