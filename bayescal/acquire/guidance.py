@@ -420,7 +420,7 @@ class Guidance:
 
 
 def guide(readings, F, priors, names=None, ref_index=0, previous=None, k=100, directions=None,
-          inclination_deg=60.0, spec=None, seed=0, hold_deg=15.0):
+          inclination_deg=60.0, spec=None, seed=0, hold_deg=15.0, near_tol=0.1):
     """One guidance update from the readings so far.
 
     Parameters
@@ -445,6 +445,11 @@ def guide(readings, F, priors, names=None, ref_index=0, previous=None, k=100, di
         Target the requirement closest to failing (:mod:`bayescal.acquire.guidespec`).
     seed : int
         For the spec's Monte Carlo probabilities.
+    hold_deg : float
+        Closer than this to the best attitude: "hold still here".
+    near_tol : float
+        Of the candidates whose forecast sd is within this fraction of the
+        smallest, the one nearest to the present attitude is advised.
 
     Returns
     -------
@@ -472,10 +477,13 @@ def guide(readings, F, priors, names=None, ref_index=0, previous=None, k=100, di
     cur = np.array([0.0, 0.0, 1.0]) if cur is None or not np.linalg.norm(cur) > 0 else cur
     cur = cur / np.linalg.norm(cur)
     sd = predict_sd(post, target.sensor, target.a, directions, k)
-    best = directions[int(np.argmin(sd))]
+    # of the directions nearly as good as the best, the nearest: less turning, more epochs there
+    near = np.flatnonzero(sd <= sd.min() * (1.0 + near_tol))
+    ib = near[int(np.argmax(directions[near] @ cur))]
+    best = directions[ib]
     sd_here = float(predict_sd(post, target.sensor, target.a, cur[None], k)[0])
     words = instruction(cur, best, inclination_deg, hold_deg)
-    ratio = float(np.nanmax(post.rms / post.noise)) if post.fitted else float("nan")
+    ratio = float(np.max(post.rms / post.noise)) if post.fitted else float("nan")
     return Guidance(posterior=post, target=target, current=cur, best=best,
-                    sd_now=target.sd, sd_best=float(sd.min()), sd_here=sd_here, k=int(k),
+                    sd_now=target.sd, sd_best=float(sd[ib]), sd_here=sd_here, k=int(k),
                     instruction=words, fit_ratio=ratio, spec=forecast)
