@@ -275,6 +275,18 @@ def predict_sd(post, sensor, a, directions, k):
     return np.sqrt(np.maximum(v, 0.0))
 
 
+def _sd_at(post, target, reading, k):
+    """The target's sd after ``k`` more epochs exactly like ``reading`` (3,) of its sensor."""
+    s = target.sensor
+    if not post.fitted:
+        return target.sd
+    _, J = jacobian_rows(np.asarray(reading, float)[None], *_unpack(post.mean[s]), post.F)
+    Sg, lam = post.cov[s], k / post.noise[s] ** 2
+    Sa = Sg @ target.a
+    v = target.a @ Sa - lam * float(J[0] @ Sa) ** 2 / (1.0 + lam * float(J[0] @ Sg @ J[0]))
+    return float(np.sqrt(max(v, 0.0)))
+
+
 @dataclass
 class Target:
     """What the guidance tries to pin down.
@@ -478,10 +490,14 @@ def guide(readings, F, priors, names=None, ref_index=0, previous=None, k=100, di
     cur = cur / np.linalg.norm(cur)
     sd = predict_sd(post, target.sensor, target.a, directions, k)
     # of the directions nearly as good as the best, the nearest: less turning, more epochs there
-    near = np.flatnonzero(sd <= sd.min() * (1.0 + near_tol))
+    # holding still is forecast from the target sensor's own last reading (exact, not predicted)
+    sd_here = _sd_at(post, target, x[-1, target.sensor], k) if len(x) else target.sd
+    good = sd <= sd.min() * (1.0 + near_tol)
+    if sd_here > sd.min() * (1.0 + near_tol):  # staying is not good enough: really turn
+        good &= directions @ cur < np.cos(np.radians(hold_deg))
+    near = np.flatnonzero(good) if good.any() else np.array([int(np.argmin(sd))])
     ib = near[int(np.argmax(directions[near] @ cur))]
     best = directions[ib]
-    sd_here = float(predict_sd(post, target.sensor, target.a, cur[None], k)[0])
     words = instruction(cur, best, inclination_deg, hold_deg)
     ratio = float(np.max(post.rms / post.noise)) if post.fitted else float("nan")
     return Guidance(posterior=post, target=target, current=cur, best=best,

@@ -164,12 +164,10 @@ def forecast_spec(post, spec, names, seed=0, draws=1000):
             comps = _DISPLAY[key][3]
             r = RequirementForecast(key, float(np.mean(holds)), float(point.max()),
                                     f"{names[s]} {comps[c]}", float(margin[s, c]))
-            open_ = np.where(margin > -DECIDED, margin, np.inf)  # not failing for sure
-            if np.isfinite(open_).any():
-                s, c = np.unravel_index(int(np.argmin(open_)), margin.shape)
-                cands.append((r.probability, float(open_[s, c]), key, int(s), int(c)))
-            else:
-                r.note = "fails for sure: more turning cannot help"
+            if margin[s, c] > -DECIDED:
+                cands.append((r.probability, r.margin, key, int(s), int(c)))
+            else:  # it must hold for every sensor and component at once
+                r.note = f"fails for sure ({r.where}): more turning cannot help"
         elif key == "noise_nT_max":
             prob = float(np.prod(ndtr((limit - post.noise) / post.noise_sd)))
             i = int(np.argmax(post.noise))
