@@ -198,8 +198,10 @@ def fast_posterior(readings, F, priors, previous=None, ref_index=0, max_fit=3000
         noise = previous.noise.copy()
     else:
         mean = np.tile(p0, (S, 1))
-        if N:
-            mean[:, :3] = x.mean(axis=0) if N < min_epochs else (x.max(0) + x.min(0)) / 2.0
+        if N:  # the midrange centre once the array has turned through more than the field
+            span = x.max(axis=0) - x.min(axis=0)
+            turned = np.all(span > F, axis=1)
+            mean[turned, :3] = ((x.max(axis=0) + x.min(axis=0)) / 2.0)[turned]
         noise = np.full(S, max(priors.noise_median_nT, 1e-9))
     if N < min_epochs:
         cov = np.tile(np.linalg.inv(P), (S, 1, 1))
@@ -231,9 +233,13 @@ def fast_posterior(readings, F, priors, previous=None, ref_index=0, max_fit=3000
                 lam *= 10.0
             if new <= obj:
                 p, lam = q, max(lam / 10.0, 1e-6)
+        if not np.all(np.isfinite(p)):
+            p = p0.copy()
         r, J = jacobian_rows(x[:, s], *_unpack(p), F)
         sig = max(1.4826 * np.median(np.abs(r - np.median(r))), 1e-9 * F)
         w = np.abs(r) <= SPIKE * sig
+        if not w.any():
+            w[:] = True
         cov[s] = np.linalg.inv(J[w].T @ J[w] / sig**2 + P)
         mean[s], noise[s] = p, sig
         rms[s] = np.sqrt(np.mean(r[w] ** 2)) if w.any() else np.nan
@@ -419,7 +425,7 @@ class Guidance:
         if not post.fitted:
             return ["fit      waiting for epochs", "target   -",
                     "next     turn the array slowly through many attitudes"]
-        i = int(np.nanargmax(post.rms / post.noise))
+        i = int(np.argmax(np.nan_to_num(post.rms / post.noise, nan=np.inf)))
         fit = (f"fit      rms {post.rms[i]:.3g} nT vs noise {post.noise[i]:.3g} nT "
                f"(x{self.fit_ratio:.2f}, worst sensor)")
         tgt = (f"target   {self.target.name}  sd {self.target.sd:.3g} {self.target.unit}"

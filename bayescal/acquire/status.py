@@ -17,6 +17,8 @@ terminal.
 from __future__ import annotations
 
 import collections
+import io
+import os
 import shutil
 
 import numpy as np
@@ -147,11 +149,18 @@ class StatusLine:
         self.stream.flush()
         self._shown = True
 
+    def _columns(self):
+        """The width of the stream's own terminal (else $COLUMNS or 100)."""
+        try:
+            return os.get_terminal_size(self.stream.fileno()).columns
+        except (AttributeError, ValueError, OSError, io.UnsupportedOperation):
+            return shutil.get_terminal_size((100, 24)).columns
+
     def show_lines(self, lines):
         """Redraw a block of lines in place (each cut to the terminal width)."""
         if not self.live:
             return
-        width = max(20, shutil.get_terminal_size((100, 24)).columns - 1)
+        width = max(20, self._columns() - 1)
         up = f"\x1b[{self._height}F" if self._height else "\r"
         self.stream.write(up + "".join(ln[:width] + "\x1b[K\n" for ln in lines) + "\x1b[J")
         self.stream.flush()
