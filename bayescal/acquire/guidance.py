@@ -161,7 +161,7 @@ def _prior(priors):
 
 
 def fast_posterior(readings, F, priors, previous=None, ref_index=0, max_fit=3000, iterations=4,
-                   min_epochs=20):
+                   min_epochs=20, max_info=200_000, n_total=None):
     """The MAP and Laplace covariance of every sensor's scalar calibration.
 
     Parameters
@@ -178,11 +178,18 @@ def fast_posterior(readings, F, priors, previous=None, ref_index=0, max_fit=3000
         The reference sensor (its calibrated frame is the array frame).
     max_fit : int
         At most this many epochs (evenly strided) enter the Gauss-Newton steps;
-        the covariance uses all of them.
+        the covariance uses all of them (up to ``max_info``).
     iterations : int
         Damped Gauss-Newton steps per update.
     min_epochs : int
         Below this the posterior is the prior (``fitted`` False).
+    max_info : int
+        Beyond this many epochs the information is that of an evenly strided
+        subset scaled up to all of them (a sum of similar terms; it keeps a long
+        session at kHz rates cheap).
+    n_total : int, optional
+        How many epochs ``readings`` stand for, when they are an even
+        decimation of more (the live session keeps a few hundred a second).
 
     Returns
     -------
@@ -190,6 +197,7 @@ def fast_posterior(readings, F, priors, previous=None, ref_index=0, max_fit=3000
     """
     x = np.asarray(readings, float).reshape(len(readings), -1, 3)
     N, S = x.shape[:2]
+    n_eff = max(int(n_total or N), N)
     F = float(F)
     p0, psd = _prior(priors)
     P = np.diag(1.0 / psd**2)
@@ -205,9 +213,11 @@ def fast_posterior(readings, F, priors, previous=None, ref_index=0, max_fit=3000
         noise = np.full(S, max(priors.noise_median_nT, 1e-9))
     if N < min_epochs:
         cov = np.tile(np.linalg.inv(P), (S, 1, 1))
-        return FastPosterior(N, F, mean, cov, noise, np.full(S, np.nan),
+        return FastPosterior(n_eff, F, mean, cov, noise, np.full(S, np.nan),
                              np.tile(np.eye(3), (S, 1, 1)), False, psd)
     stride = max(1, -(-N // max_fit))
+    info_stride = max(1, -(-N // max_info))  # a long session: an evenly strided subset
+    info_scale = n_eff / len(range(0, N, info_stride))
     cov = np.empty((S, 9, 9))
     rms = np.empty(S)
     for s in range(S):
@@ -219,7 +229,7 @@ def fast_posterior(readings, F, priors, previous=None, ref_index=0, max_fit=3000
             r, J = jacobian_rows(xs, *_unpack(p), F)
             sig = max(1.4826 * np.median(np.abs(r - np.median(r))), 1e-9 * F)
             w = (np.abs(r) <= SPIKE * sig) | (it == 0)  # spikes are judged after one step
-            scale = N / max(w.sum(), 1)  # the strided epochs stand for all of them
+            scale = n_eff / max(w.sum(), 1)  # the strided epochs stand for all of them
             H = scale * (J[w].T @ J[w]) / sig**2 + P
             g = scale * (J[w].T @ r[w]) / sig**2 + P @ (p - p0)
             obj = scale * np.sum(r[w] ** 2) / sig**2 + np.sum(((p - p0) / psd) ** 2)
@@ -235,15 +245,15 @@ def fast_posterior(readings, F, priors, previous=None, ref_index=0, max_fit=3000
                 p, lam = q, max(lam / 10.0, 1e-6)
         if not np.all(np.isfinite(p)):
             p = p0.copy()
-        r, J = jacobian_rows(x[:, s], *_unpack(p), F)
+        r, J = jacobian_rows(x[::info_stride, s], *_unpack(p), F)
         sig = max(1.4826 * np.median(np.abs(r - np.median(r))), 1e-9 * F)
         w = np.abs(r) <= SPIKE * sig
         if not w.any():
             w[:] = True
-        cov[s] = np.linalg.inv(J[w].T @ J[w] / sig**2 + P)
+        cov[s] = np.linalg.inv(info_scale * (J[w].T @ J[w]) / sig**2 + P)
         mean[s], noise[s] = p, sig
         rms[s] = np.sqrt(np.mean(r[w] ** 2)) if w.any() else np.nan
-    post = FastPosterior(N, F, mean, cov, noise, rms, np.tile(np.eye(3), (S, 1, 1)), True, psd)
+    post = FastPosterior(n_eff, F, mean, cov, noise, rms, np.tile(np.eye(3), (S, 1, 1)), True, psd)
     O, U = post.offsets_uppers()
     xs = x[::stride]
     b = np.einsum("sij,nsj->nsi", U, xs - O[None])
@@ -438,7 +448,7 @@ class Guidance:
 
 
 def guide(readings, F, priors, names=None, ref_index=0, previous=None, k=100, directions=None,
-          inclination_deg=60.0, spec=None, seed=0, hold_deg=15.0, near_tol=0.1):
+          inclination_deg=60.0, spec=None, seed=0, hold_deg=15.0, near_tol=0.1, n_total=None):
     """One guidance update from the readings so far.
 
     Parameters
@@ -468,6 +478,8 @@ def guide(readings, F, priors, names=None, ref_index=0, previous=None, k=100, di
     near_tol : float
         Of the candidates whose forecast sd is within this fraction of the
         smallest, the one nearest to the present attitude is advised.
+    n_total : int, optional
+        The epochs that ``readings`` stand for (see :func:`fast_posterior`).
 
     Returns
     -------
@@ -477,7 +489,7 @@ def guide(readings, F, priors, names=None, ref_index=0, previous=None, k=100, di
     S = x.shape[1]
     names = names or [f"sensor {i + 1}" for i in range(S)]
     post = fast_posterior(x, F, priors, previous.posterior if previous is not None else None,
-                          ref_index)
+                          ref_index, n_total=n_total)
     directions = sphere_grid() if directions is None else np.asarray(directions, float)
     forecast = None
     if spec is not None and post.fitted:

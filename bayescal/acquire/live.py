@@ -1,13 +1,18 @@
 """Guidance during a session: :func:`bayescal.acquire.guidance.guide` in a worker thread.
 
-The session hands every good row to :meth:`GuidanceWorker.add` (a list append)
-and reads :attr:`GuidanceWorker.latest` when it redraws. About once a second
+The session hands every good row to :meth:`GuidanceWorker.add` and reads
+:attr:`GuidanceWorker.latest` when it redraws. About once a second
 the worker takes the rows so far, updates the fast posterior (warm-started from
 the last one) and the advice, so the reading loop never waits for the numerics
 (a serial port without flow control would lose bytes if it did). With a
 ``guide_file`` the advice is also written there as JSON (written to a temporary
 file and renamed, so a reader never sees half of it): the side channel that the
 fake device's ``--follow`` mode reads.
+
+At high rates the worker keeps an even decimation of the rows, at most about
+:data:`KEEP_HZ` a second, each standing for the rows it skipped (the
+information is a sum of similar terms, so the posterior sd is that of all the
+rows); that keeps the reading loop's work per row at a counter increment.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ from bayescal.errors import BayescalError
 
 __all__ = ["GuidanceWorker", "guidance_record", "guidance_summary", "screen_lines"]
 
+KEEP_HZ = 400.0
 HOLD_S = 2.0  # the advice's k: epochs the operator would collect in this long at the next attitude
 
 
@@ -97,17 +103,22 @@ class GuidanceWorker:
         self.error = None
         self.updates = 0
         self._rows = []
-        self._data = np.empty((0, self.S, 3))
+        self._data = np.empty((1024, self.S, 3))
+        self._n = 0
         self._lock = threading.Lock()
         self._halt = threading.Event()
         self._thread = None
         self._t0 = time.monotonic()
         self._marks = []
+        self.n_rows = 0  # rows seen
+        self._keep_every = 1  # rows per row kept (set from the rate)
 
     def add(self, values):
         """One good row's sensor values (3 S numbers, nT)."""
-        with self._lock:
-            self._rows.append(values)
+        self.n_rows += 1
+        if self.n_rows % self._keep_every == 0:
+            with self._lock:
+                self._rows.append(values)
 
     def snapshot(self):
         """Every row so far, shape (N, S, 3)."""
@@ -115,21 +126,31 @@ class GuidanceWorker:
             rows, self._rows = self._rows, []
         if rows:
             block = np.asarray(rows, float)[:, : 3 * self.S].reshape(len(rows), self.S, 3)
-            self._data = np.concatenate([self._data, block])
-        return self._data
+            need = self._n + len(block)
+            if need > len(self._data):  # grow by doubling: no copy of everything every second
+                grown = np.empty((max(need, 2 * len(self._data)), self.S, 3))
+                grown[: self._n] = self._data[: self._n]
+                self._data = grown
+            self._data[self._n: need] = block
+            self._n = need
+        return self._data[: self._n]
 
     def update(self):
         """One update now (also what the thread does); returns the Guidance or None."""
         x = self.snapshot()
+        n_rows = self.n_rows
         now = time.monotonic()
-        self._marks = [m for m in self._marks if now - m[0] <= 3.0] + [(now, len(x))]
+        self._marks = [m for m in self._marks if now - m[0] <= 3.0] + [(now, n_rows)]
         (t0, n0), (t1, n1) = self._marks[0], self._marks[-1]
         rate = (n1 - n0) / (t1 - t0) if t1 > t0 else 0.0
+        self._keep_every = max(self._keep_every, int(rate // KEEP_HZ) or 1)
         k = self.k or max(20, int(HOLD_S * rate))
+        if not len(x):
+            return None
         try:
             g = guide(x, self.F, self.priors, self.array.names, self.array.ref_index,
                       previous=self.latest, k=k, inclination_deg=self.inclination,
-                      spec=self.spec, seed=self.updates)
+                      spec=self.spec, seed=self.updates, n_total=max(n_rows, len(x)))
         except (np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
             self.error = f"guidance update failed: {exc}"
             return None

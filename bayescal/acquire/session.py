@@ -464,10 +464,10 @@ def acquire(port, array, output, *, baudrate=115200, duration=None, samples=None
             worker.add(res.values)
 
     def refresh(now, final=False):
-        need_cov = final or status.live or coverage is not None or plain.stream is not None
+        need_cov = final or status.live or coverage is not None or plain.due(now)
         if need_cov:
             cov.update()
-        if (status.live or plain.stream is not None) and not final:
+        if (status.live or plain.due(now)) and not final:
             hz = rate.mark(now, n)
             line = (f"{now - t_open:6.1f} s  {n} samples  {hz:6.1f} Hz  "
                     f"{log.counts.total()} rejected  coverage {cov.fraction:4.0%}  "

@@ -201,9 +201,13 @@ class PlainStatus:
         self.every = float(every)
         self._next = None
 
+    def due(self, now):
+        """Whether a line would be written at ``now``."""
+        return self.stream is not None and (self._next is None or now >= self._next)
+
     def show_lines(self, lines, now):
         """Write ``lines`` joined on one line, if ``every`` s have passed since the last one."""
-        if self.stream is None or (self._next is not None and now < self._next):
+        if not self.due(now):
             return
         self._next = now + self.every
         self.stream.write(" | ".join(" ".join(ln.split()) for ln in lines) + "\n")
