@@ -136,3 +136,17 @@ def test_guided_reaches_the_target_in_fewer_samples_than_sphere_or_planar(setup)
          for s in ("guided", "sphere", "planar")}
     assert n["guided"] is not None and n["sphere"] is not None, n
     assert n["guided"] < n["sphere"] and n["planar"] is None, n
+
+
+def test_decimated_rows_standing_for_all_give_the_same_sd(setup):
+    """The live worker's decimation (n_total) is checked against the full fit."""
+    arr, p, F = setup
+    x = simulate_readings(arr, 4000, 50, seed=6, attitudes="smooth")
+    full = fast_posterior(x, F, p)
+    part = fast_posterior(x[::10], F, p, n_total=len(x))
+    assert part.n == full.n == 4000
+    np.testing.assert_allclose(part.sd, full.sd, rtol=0.15)
+    np.testing.assert_allclose(part.mean[:, :3], full.mean[:, :3], atol=4 * full.sd[:, :3].max()
+                               * np.sqrt(10))
+    big = fast_posterior(x, F, p, max_info=500)  # the strided information of a long session
+    np.testing.assert_allclose(big.sd, full.sd, rtol=0.15)
