@@ -49,10 +49,11 @@ def guidance_record(g, elapsed=None):
 def screen_lines(line, worker):
     """The live screen: the session's status ``line``, then the guidance's lines."""
     g = worker.latest if worker is not None else None
+    err = [f"note     {worker.error}"] if worker is not None and worker.error else []
     if g is None:
         return [line] + (["next     turn the array slowly through many attitudes"]
-                         if worker is not None else [])
-    return [line, *g.lines()]
+                         if worker is not None else []) + err
+    return [line, *g.lines(), *err]
 
 
 def guidance_summary(g):
@@ -184,7 +185,11 @@ class GuidanceWorker:
 
     def _loop(self):
         while not self._halt.wait(self.every):
-            self.update()
+            try:
+                self.update()
+            except Exception as exc:  # advice must never end a recording
+                self.error = f"guidance stopped: {type(exc).__name__}: {exc}"
+                return
 
     def start(self):
         """Start the worker thread."""
