@@ -213,3 +213,22 @@ def test_live_screen_in_tmux(tmp_path):
         assert "next " not in final and "stopped: --duration 8 s" in final  # screen cleared
     finally:
         _tmux("kill-session", "-t", name)
+
+
+def test_a_guidance_failure_stops_the_advice_not_the_recording(array, monkeypatch):
+    from bayescal.acquire import live
+
+    def broken(*a, **k):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(live, "guide", broken)
+    w = live.GuidanceWorker(array, every=0.05)
+    for v in np.ones((30, 12)):
+        w.add(v)
+    w.start()
+    end = time.monotonic() + 5
+    while w.error is None and time.monotonic() < end:
+        time.sleep(0.02)
+    w.stop()
+    assert w.error and "boom" in w.error and w.latest is None
+    assert any("boom" in ln for ln in live.screen_lines("status", w))
