@@ -50,6 +50,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from bayescal.acquire.guidespec import Target, forecast_spec
 from bayescal.calib.coverage import PARAMETER_NAMES, _sphere_information
 from bayescal.calib.misalignment import procrustes_rotation
 
@@ -303,32 +304,6 @@ def _sd_at(post, target, reading, k):
     return float(np.sqrt(max(v, 0.0)))
 
 
-@dataclass
-class Target:
-    """What the guidance tries to pin down.
-
-    Attributes
-    ----------
-    sensor : int
-    name : str
-        E.g. ``"s3 scale_z (U_zz)"`` or ``"s2 offset_x [offset_abs_max_nT]"``.
-    a : ndarray (9,)
-        The linear function of the sensor's parameters (in display units).
-    sd : float
-        Its posterior sd now (display units).
-    unit : str
-    requirement : str or None
-        The spec's key, in ``--spec`` mode.
-    """
-
-    sensor: int
-    name: str
-    a: np.ndarray
-    sd: float
-    unit: str
-    requirement: str | None = None
-
-
 def default_target(post, names):
     """The worst-determined parameter (largest sd relative to a uniform sphere's)."""
     infl = post.inflation()
@@ -493,8 +468,6 @@ def guide(readings, F, priors, names=None, ref_index=0, previous=None, k=100, di
     directions = sphere_grid() if directions is None else np.asarray(directions, float)
     forecast = None
     if spec is not None and post.fitted:
-        from bayescal.acquire.guidespec import forecast_spec
-
         forecast = forecast_spec(post, spec, names, seed=seed)
         target = forecast.target or default_target(post, names)
     else:

@@ -34,10 +34,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import ndtr
 
-from bayescal.acquire.guidance import Target
 from bayescal.calib.geometry import rotation_vector_deg, scale_nonorth
 
-__all__ = ["RequirementForecast", "SpecForecast", "forecast_spec"]
+__all__ = ["RequirementForecast", "SpecForecast", "Target", "forecast_spec"]
 
 ATTITUDE = ("offset_abs_max_nT", "scale_error_max", "nonorthogonality_max_deg")
 _IU = np.triu_indices(3)
@@ -50,6 +49,32 @@ SHORT = {"offset_abs_max_nT": "offset", "scale_error_max": "scale",
          "tensor_rms_nT_per_m_max": "tensor"}
 FIT_OK = 1.5
 DECIDED = 3.0  # a component more than this many sd beyond its limit fails whatever comes
+
+
+@dataclass
+class Target:
+    """What the guidance tries to pin down.
+
+    Attributes
+    ----------
+    sensor : int
+    name : str
+        E.g. ``"s3 scale_z (U_zz)"`` or ``"s2 offset_x [offset_abs_max_nT]"``.
+    a : ndarray (9,)
+        The linear function of the sensor's parameters (in display units).
+    sd : float
+        Its posterior sd now (display units).
+    unit : str
+    requirement : str or None
+        The spec's key, in ``--spec`` mode.
+    """
+
+    sensor: int
+    name: str
+    a: np.ndarray
+    sd: float
+    unit: str
+    requirement: str | None = None
 
 
 @dataclass
