@@ -9,6 +9,9 @@ tells how well every parameter of every sensor is known:
 - ``guided``: a :class:`~bayescal.acquire.fakedevice.TurningArray` that turns
   (at ``--speed`` deg/s, with a wandering hand) towards the attitude the guidance
   advises, updated once a second (what ``bayescal acquire`` does live);
+- ``words``: the same, but the operator only hears the words ("tilt the +x
+  arm down ~40 deg", labels rounded to the 26 axis, edge and corner
+  directions, angles to 5 deg) and does what they say;
 - ``sphere``: an operator turning smoothly through random attitudes over the
   whole sphere, unguided (the fake device's ``smooth`` mode);
 - ``random``: every sample at an independent uniformly random attitude (an
@@ -29,6 +32,7 @@ that was forecast for it. Every random thing takes the seed::
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 import time
 
@@ -38,7 +42,37 @@ from bayescal.acquire.fakedevice import TurningArray, load_array, simulate_readi
 from bayescal.acquire.guidance import fast_posterior, guide, sphere_sd
 from bayescal.bayes.priors import priors_for
 
-STRATEGIES = ("guided", "sphere", "random", "planar")
+STRATEGIES = ("guided", "words", "sphere", "random", "planar")
+_WORDS = re.compile(r"tilt the (\S+) \S+ \S+(?: \S+ \S+)? ~(\d+) deg|\((\S+) ")
+
+
+def vector_of(label):
+    """The unit vector of a label such as ``+x``, ``+x-z``, ``-x+y+z``."""
+    v = np.zeros(3)
+    for sign, axis in re.findall(r"([+-])([xyz])", label):
+        v["xyz".index(axis)] = 1.0 if sign == "+" else -1.0
+    return v / np.linalg.norm(v)
+
+
+def follow_words(words, current):
+    """The field direction an operator reaches by doing what ``words`` say (array frame).
+
+    "tilt the L arm down ~A deg": the arm L comes A deg round towards the field, so
+    the field turns A deg from where it is towards L; "turn the array over (L down)":
+    the field along L; "hold still here": where it is.
+    """
+    m = _WORDS.search(words)
+    if m is None:
+        return current
+    if m.group(1):
+        t = vector_of(m.group(1))
+        t = t - (t @ current) * current
+        if not np.linalg.norm(t) > 1e-9:
+            return current
+        t /= np.linalg.norm(t)
+        a = np.radians(float(m.group(2)))
+        return np.cos(a) * current + np.sin(a) * t
+    return vector_of(m.group(3))
 
 
 def worst_ratio(post, goal, noise):
@@ -52,7 +86,7 @@ def run(strategy, arr, seed, rate, goal, max_samples, noise_nT=1.0, speed=90.0):
     F = arr.field.total()
     per = int(rate)
     checks = []
-    if strategy == "guided":
+    if strategy in ("guided", "words"):
         ta = TurningArray(arr, seed=seed, noise_nT=noise_nT, rate=rate, speed_deg_s=speed)
         noise = ta.sigma
         chunks, g, pending = [], None, None
@@ -61,13 +95,14 @@ def run(strategy, arr, seed, rate, goal, max_samples, noise_nT=1.0, speed=90.0):
             x = np.concatenate(chunks)
             g = guide(x, F, p, arr.names, arr.ref_index, previous=g, k=2 * per,
                       inclination_deg=arr.field.inclination_deg, seed=seed)
-            if pending is not None and g.posterior.fitted:
+            if pending is not None and g.posterior.fitted and strategy == "guided":
                 s, a, predicted = pending
                 actual = float(np.sqrt(a @ g.posterior.cov[s] @ a))
                 checks.append(actual / predicted)
             if worst_ratio(g.posterior, goal, noise) <= 1.0:
                 return len(x), checks
-            ta.set_target(g.best)
+            ta.set_target(g.best if strategy == "guided"
+                          else follow_words(g.instruction, ta.field_direction()))
             # what the forecast said for ``per`` epochs at the best attitude (checked next time)
             from bayescal.acquire.guidance import predict_sd
 

@@ -133,9 +133,11 @@ def test_guided_reaches_the_target_in_fewer_samples_than_sphere_or_planar(setup)
     arr = setup[0]
     bench = runpy.run_path(str(ROOT / "scripts" / "bench_guidance.py"), run_name="bench")
     n = {s: bench["run"](s, arr, seed=1, rate=50, goal=300, max_samples=2500)[0]
-         for s in ("guided", "sphere", "planar")}
+         for s in ("guided", "words", "sphere", "planar")}
     assert n["guided"] is not None and n["sphere"] is not None, n
     assert n["guided"] < n["sphere"] and n["planar"] is None, n
+    # an operator who only hears the words (rounded labels and angles) does as well
+    assert n["words"] is not None and n["words"] < n["sphere"], n
 
 
 def test_decimated_rows_standing_for_all_give_the_same_sd(setup):
