@@ -23,8 +23,10 @@ probability, leaving out components beyond their limit by more than
 sd is a linear function of that sensor's parameters (by finite differences),
 which :func:`bayescal.acquire.guidance.predict_sd` can forecast for every
 candidate attitude. The spec is *predicted to pass* when every
-forecast requirement has at least the spec's probability and the fit is good
-(residual RMS within 1.5 x the noise).
+forecast requirement has at least the spec's probability, the fit is good
+(residual RMS within 1.5 x the noise) and the data, not the prior, decide every
+parameter (no sd above :data:`bayescal.calib.coverage.POOR` times what as many
+epochs over the whole sphere would give: the coverage ``calibrate`` asks for).
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import ndtr
 
+from bayescal.calib.coverage import POOR
 from bayescal.calib.geometry import rotation_vector_deg, scale_nonorth
 
 __all__ = ["RequirementForecast", "SpecForecast", "Target", "forecast_spec"]
@@ -111,15 +114,18 @@ class SpecForecast:
     target: object
     passes: bool
     fit_ok: bool
+    covered: bool = True
 
     def summary(self):
         """One line: each requirement's probability, and whether the spec is predicted to pass."""
         parts = []
         for r in self.requirements:
-            p = "n/a" if r.probability is None else f"{np.floor(r.probability * 100) / 100:.2f}"
+            p = "-" if r.probability is None else f"{np.floor(r.probability * 100) / 100:.2f}"
             parts.append(f"{SHORT.get(r.key, r.key)} {p}")
         verdict = ("predicted to PASS" if self.passes else
-                   f"not yet (need {self.spec.probability:g})")
+                   "not yet: coverage" if not self.covered else
+                   "not yet: fit" if not self.fit_ok else
+                   f"not yet: P < {self.spec.probability:g}")
         return "P " + " ".join(parts) + f"  {verdict}"
 
 
@@ -218,7 +224,8 @@ def forecast_spec(post, spec, names, seed=0, draws=1000):
         target = Target(sensor=s, name=f"{names[s]} {short}_{comps[c]} [{key}]", a=a, sd=sd,
                         unit=unit, requirement=key)
     fit_ok = bool(np.all(post.rms <= FIT_OK * post.noise))
-    passes = fit_ok and all(r.probability is None or r.probability >= spec.probability
+    covered = bool(np.all(post.inflation() <= POOR))
+    passes = fit_ok and covered and all(r.probability is None or r.probability >= spec.probability
                             for r in out)
     return SpecForecast(spec=spec, requirements=out, target=target, passes=passes,
-                        fit_ok=fit_ok)
+                        fit_ok=fit_ok, covered=covered)

@@ -117,6 +117,10 @@ def test_spec_forecast_target_and_pass(setup):
     assert "predicted to PASS" in g.spec.summary()
     tensor = [r for r in g.spec.requirements if r.key == "tensor_rms_nT_per_m_max"]
     assert tensor and tensor[0].probability is None
+    # a planar turn: the prior alone would let the loose spec pass; the coverage does not
+    planar = simulate_readings(arr, 1500, 50, seed=3, attitudes="planar")
+    gp = guide(planar, F, p, arr.names, spec=spec)
+    assert not gp.spec.passes and not gp.spec.covered and "coverage" in gp.spec.summary()
     # a limit below the truth fails for sure and is not the target; an undecided one is
     true, _ = truth(arr, seed=3)
     worst_offset = float(np.abs(true[:, :3]).max())
