@@ -18,7 +18,11 @@ sigma (spikes) are left out. The noise's own sd is ``sigma / sqrt(2 n)``.
 F's uncertainty (the ``[field]`` sd) sets the common scale and no attitude can
 reduce it, so it is left out here; so is the sensors' small misalignment when
 predicting what a sensor sees (a rotation of a few degrees does not change
-which attitude helps).
+which attitude helps). It knows less than the joint model of the whole array
+(:mod:`bayescal.bayes`), which also uses the sensors' agreement epoch by epoch:
+on a 12-s guided recording of the demo cross its offset sds were about 1.8 x
+the final posterior's, with the means within 0.15 nT, so its forecasts are
+conservative.
 
 Where to turn
 -------------
