@@ -285,8 +285,10 @@ def _garbage_line(rng, good_fields, sep):
 
 
 def load_array(array=None):
-    """An :class:`~bayescal.io.arrayfile.ArrayConfig` from a path, an ArrayConfig, or None
-    (the demo array shipped as package data)."""
+    """An :class:`~bayescal.io.arrayfile.ArrayConfig` from a path, an ArrayConfig or None.
+
+    None gives the demo array shipped as package data (``cross4-demo``).
+    """
     if hasattr(array, "sensors"):
         return array
     if array is None:

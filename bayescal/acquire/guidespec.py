@@ -136,7 +136,7 @@ def _derived(U):
 
 
 def _gradient(key, p, comp):
-    """d value / d p (9,) of one component of an attitude-dependent requirement at ``p``."""
+    """The gradient (9,) w.r.t. ``p`` of one component of an attitude-dependent requirement."""
     g = np.zeros(9)
     if key == "offset_abs_max_nT":
         g[comp] = np.sign(p[comp]) or 1.0
