@@ -30,6 +30,7 @@ VERBS = {
     "accept": "acceptance test of a calibrated build against a spec",
     "acquire": "record from a device over a serial port",
     "demo": "simulate, calibrate and report, in one go",
+    "report": "(re)write the report of a calibration folder",
 }
 
 

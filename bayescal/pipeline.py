@@ -143,7 +143,7 @@ def misfit_warnings(cal, static_sd):
 
 
 def calibrate(recording, array, method="bayes", seed=0, progress=False, static=None,
-              **bayes_options):
+              holdout=True, **bayes_options):
     """Calibrate an array from a recording (see :func:`_calibrate`).
 
     ``static`` (a :class:`~bayescal.recording.Recording` of the same sensors at
@@ -151,9 +151,20 @@ def calibrate(recording, array, method="bayes", seed=0, progress=False, static=N
     as ``diagnostics["static_noise_nT"]`` (per axis, detrended) and compared with
     the calibration's noise; a calibration that leaves more than
     :data:`MISFIT_RATIO` times the noise at rest gets a ``misfit`` warning.
+
+    Every calibration is checked (:mod:`bayescal.validation`): the recording's
+    field magnitude against the array's field (``diagnostics["units"]``; a
+    recording in arbitrary units is calibrated to the site field), posterior
+    predictive checks of the residuals (``diagnostics["model_checks"]``) and,
+    with ``holdout`` and enough epochs, a held-out validation
+    (``diagnostics["holdout"]``).
     """
+    from bayescal.validation import after_calibration, before_calibration
+
     with single_thread_blas():
-        cal, posterior = _calibrate(recording, array, method, seed, progress, **bayes_options)
+        units, rec_in = before_calibration(recording, array)
+        cal, posterior = _calibrate(rec_in, array, method, seed, progress, **bayes_options)
+        after_calibration(cal, posterior, recording, array, units, holdout=holdout, seed=seed)
         if static is not None:
             sd = static_noise(static, array.names, getattr(static, "path", None))
             at_rest, warns = misfit_warnings(cal, sd)

@@ -17,7 +17,7 @@ LAYERS = [
     {"commands", "cli", "__main__"},
     {"report"},
     {"qa", "acquire"},
-    {"pipeline", "simulate"},
+    {"pipeline", "simulate", "validation"},
     {"io"},
     {"bayes"},
     {"calib"},

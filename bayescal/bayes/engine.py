@@ -27,18 +27,22 @@ __all__ = ["PosteriorResult", "robust_weights", "sample_posterior"]
 
 NU = 4.0            # Student-t degrees of freedom of the robust weights
 OUTLIER_P = 1e-4    # an epoch is an outlier when its residual is this improbable
+FAMILY_P = 0.01     # ... and, over the recording, at most this probable for some clean epoch
 
 
-def robust_weights(e2, dof, nu=NU, p=OUTLIER_P, max_fraction=0.2):
+def robust_weights(e2, dof, nu=NU, p=None, max_fraction=0.2):
     """Student-t weights ``(nu + dof) / (nu + e2)`` for epochs beyond the chi2 quantile.
 
     ``e2`` is first scaled so that its median is chi2(``dof``)'s median when it
     is above it (a model that fits every epoch a little worse is misfit, not a
     spike). Epochs below the ``1 - p`` quantile keep weight 1, so clean data are
-    left untouched; at most ``max_fraction`` of the epochs (the worst) are
+    left untouched (``p`` defaults to ``min(OUTLIER_P, FAMILY_P / N)``, a family-wise
+    level over the N epochs); at most ``max_fraction`` of the epochs (the worst) are
     down-weighted.
     """
     e2 = np.asarray(e2, float)
+    if p is None:  # family-wise 1 % over the epochs (Bonferroni): clean data keep every epoch
+        p = min(OUTLIER_P, FAMILY_P / max(1, len(e2)))
     med = np.median(e2)
     ref = stats.chi2.median(dof)
     if med > ref:

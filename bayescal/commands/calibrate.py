@@ -29,15 +29,74 @@ def add_arguments(p):
                    help="sampling budget in ensemble steps (default 200000)")
     p.add_argument("--no-robust", action="store_true",
                    help="Gaussian likelihood for every epoch (no spike down-weighting)")
+    p.add_argument("--field-nT", type=float, metavar="F",
+                   help="the site's total field in nT, replacing the array file's [field] "
+                        "(default: the array file's)")
+    p.add_argument("--field-sd-nT", type=float, metavar="S",
+                   help="its sd in nT (default: the array file's sd_nT, 20 when it has none)")
+    p.add_argument("--igrf", metavar="LAT,LON,ALT_M,DATE",
+                   help="the site's total field from the IGRF at latitude and longitude (deg), "
+                        "altitude (m) and date (YYYY-MM-DD), replacing the array file's [field] "
+                        "(default: the array file's)")
+    p.add_argument("--no-holdout", action="store_true",
+                   help="skip the held-out validation (default: on from 200 epochs; it "
+                        "calibrates half the recording by least squares, about a second)")
     p.add_argument("--static", metavar="STATIC.csv",
                    help="a recording of the same sensors at rest: their noise measured "
                         "independently of the fit (detrended, per axis), compared with the "
                         "noise the calibration leaves (a 'misfit' warning when clearly larger)")
 
 
+def site_field(array, field_nT=None, field_sd_nT=None, igrf=None):
+    """The array with its ``[field]`` replaced by ``--field-nT``/``--igrf``; and what gave it.
+
+    Returns
+    -------
+    array : ArrayConfig
+    given : str or None
+        ``"--field-nT"``, ``"--igrf"`` or None (the array file's own field).
+    """
+    import dataclasses
+    import math
+
+    from bayescal.calib.igrf import check_igrf_place_date
+
+    if field_nT is not None and igrf is not None:
+        raise InputError("give --field-nT or --igrf, not both")
+    sd = array.field.sd_nT if field_sd_nT is None else field_sd_nT
+    if not (math.isfinite(sd) and sd > 0):
+        raise InputError(f"--field-sd-nT must be a number > 0, got {sd:g}")
+    fs = dataclasses.replace(array.field, sd_nT=float(sd))
+    given = "--field-sd-nT" if field_sd_nT is not None else None
+    if field_nT is not None:
+        if not (math.isfinite(field_nT) and field_nT > 0):
+            raise InputError(f"--field-nT must be a number > 0 (nT), got {field_nT:g}")
+        fs = dataclasses.replace(fs, total_nT=float(field_nT), latitude_deg=None,
+                                 longitude_deg=None, date=None)
+        given = "--field-nT"
+    elif igrf is not None:
+        parts = [x.strip() for x in str(igrf).split(",")]
+        if len(parts) != 4:
+            raise InputError(f"--igrf wants LAT,LON,ALT_M,DATE (4 values), got {igrf!r}")
+        try:
+            lat, lon, alt = (float(v) for v in parts[:3])
+        except ValueError:
+            raise InputError(f"--igrf: latitude, longitude and altitude must be numbers, "
+                             f"got {igrf!r}") from None
+        try:
+            date = check_igrf_place_date(lat, lon, alt, parts[3])
+        except InputError as exc:
+            raise InputError(f"--igrf: {exc}") from None
+        fs = dataclasses.replace(fs, total_nT=None, latitude_deg=lat, longitude_deg=lon,
+                                 altitude_m=alt, date=date.isoformat())
+        given = "--igrf"
+    return dataclasses.replace(array, field=fs), given
+
+
 def run(args):
     """Run the verb."""
     array = read_array(args.array)
+    array, field_given = site_field(array, args.field_nT, args.field_sd_nT, args.igrf)
     rec = read_recording(args.recording, sensors=array.names, skip_bad=args.skip_bad)
     static = None
     if args.static:
@@ -50,7 +109,15 @@ def run(args):
         opts = {"max_seconds": args.max_seconds, "max_steps": args.max_steps,
                 "robust": not args.no_robust}
     cal, posterior = calibrate(rec, array, method=args.method, seed=args.seed,
-                               progress=sys.stderr.isatty(), static=static, **opts)
+                               progress=sys.stderr.isatty(), static=static,
+                               holdout=not args.no_holdout, **opts)
+    out_abs = os.path.abspath(args.output)
+    cal.diagnostics["inputs"] = {  # relative to OUTDIR: what `bayescal report` reads back
+        "recording": os.path.relpath(os.path.abspath(args.recording), out_abs),
+        "array": os.path.relpath(os.path.abspath(args.array), out_abs)}
+    if field_given:
+        cal.diagnostics["field_given_by"] = field_given
+        cal.diagnostics["field_site_nT"] = float(array.field.total())
     cal_path = os.path.join(args.output, "calibration.json")
     write_calibration(cal, cal_path)
     written = [cal_path]

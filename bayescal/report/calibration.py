@@ -10,9 +10,12 @@ is absent):
 3. per sensor, a table of offset, scale, non-orthogonality, misalignment and
    noise (mean, sd, 90 % HDI; "–" when absent, as for least squares);
 4. the total-field residual against time and as a histogram, raw and calibrated;
+   then the model checks (:mod:`bayescal.report.checkpages`): posterior predictive
+   checks of the residual, a map of it over field direction, held-out validation;
 5. convergence: R-hat and ESS per quantity and sensor, trace and rank plots;
 6. a corner plot of one sensor's main parameters from the posterior draws;
-7. the tensor elements over the recording with their calibration bands;
+7. the tensor elements over the recording with their calibration bands (only for
+   an array that has a tensor);
 8. every warning, in plain words.
 
 The page builders live in :mod:`bayescal.reportpages`; the numbers behind them
@@ -27,6 +30,7 @@ import numpy as np
 
 from bayescal.io.draws import draws_from_point, draws_from_posterior
 from bayescal.report import pages as rp
+from bayescal.report.checkpages import model_check_page
 from bayescal.report.data import report_date
 from bayescal.report.layout import PdfDoc, fixed_date
 
@@ -77,6 +81,7 @@ def write_report(path, cal, posterior=None, recording=None, array=None):
         rp.coverage_page(doc, cal, recording)
         rp.parameter_pages(doc, cal)
         rp.residual_pages(doc, cal, recording)
+        model_check_page(doc, cal)
         rp.convergence_pages(doc, cal, posterior, draws)
         rp.pair_page(doc, cal, draws)
         rp.tensor_page(doc, cal, draws, recording)

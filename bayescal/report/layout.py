@@ -27,6 +27,7 @@ A4 = (8.27, 11.69)  # inches, portrait
 MARGIN_L, MARGIN_R, MARGIN_T, MARGIN_B = 0.75, 0.6, 0.6, 0.7
 TEXT_W = A4[0] - MARGIN_L - MARGIN_R
 SHADE = "#ececec"
+MIN_PLOT_H = 0.3  # inches of plot area per grid row, at least
 
 STYLE = {
     "pdf.fonttype": 42,
@@ -279,7 +280,13 @@ class Page:
     # plots ----------------------------------------------------------------
     def grid(self, height, nrows=1, ncols=1, pad_left=0.55, pad_bottom=0.42, pad_top=0.22,
              pad_right=0.1, hspace=0.45, wspace=0.3, **kw):
-        """A grid of axes in the next ``height`` inches; returns the GridSpec."""
+        """A grid of axes in the next ``height`` inches; returns the GridSpec.
+
+        The height is raised, when needed, to leave at least :data:`MIN_PLOT_H`
+        inches of plot between the pads (a one-sensor array asks for very
+        little), so the grid is never empty or upside down.
+        """
+        height = max(float(height), pad_top + pad_bottom + MIN_PLOT_H * max(1, nrows))
         top, bottom = self.y + pad_top, self.y + height - pad_bottom
         gs = self.fig.add_gridspec(
             nrows, ncols, left=self.fx(MARGIN_L + pad_left), right=self.fx(A4[0] - MARGIN_R

@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from bayescal.calib.coverage import PARAMETER_NAMES
+from bayescal.calib.tensor import tensor_operator_or_none
 from bayescal.report import plots
 from bayescal.report.data import (
     ESS_MIN,
@@ -84,6 +85,14 @@ def verdict(cal):
                              " Run calibrate again with more epochs or more steps.")
 
 
+def _field_source(d, src):
+    """Where the total field came from, in words."""
+    given = d.get("field_given_by")
+    if src != "F_ref" and given in ("--field-nT", "--igrf"):
+        return f"{given} ({fmt(d.get('field_site_nT'), '{:.1f}')} nT)"
+    return FIELD_SOURCES.get(src, src)
+
+
 def _res(cal, key, which):
     return ((cal.residuals or {}).get(key) or {}).get(which)
 
@@ -104,7 +113,7 @@ def summary_page(doc, cal, draws, date, recording, array, notes=()):
         *([["date", date]] if date else []),  # no row at all when nothing records one
         ["method", METHODS.get(cal.method, cal.method)],
         ["epochs", fmt(d.get("epochs"), "{:.0f}")
-         + (f" (total field from {FIELD_SOURCES.get(src, src)})" if src else "")],
+         + (f" (total field from {_field_source(d, src)})" if src else "")],
         ["total field", ft_text],
         ["calibration time", f"{fmt(d.get('seconds'), '{:.3g}')} s"],
     ]
@@ -135,18 +144,21 @@ def summary_page(doc, cal, draws, date, recording, array, notes=()):
                                             "noise sd (nT)", "max |offset| (nT)", "coverage"],
                   rows, [0.16, 0.16, 0.18, 0.2, 0.18, 0.12], size=8)
     if raw and calr and p.remaining > 4.5 + 0.28 * len(cal.names):
-        ax = p.axes(min(0.45 + 0.28 * len(cal.names), 2.6), pad_left=0.8, pad_right=0.8,
+        ax = p.axes(min(max(1.3, 0.45 + 0.28 * len(cal.names)), 2.6), pad_left=0.8,
+                    pad_right=0.8,
                     pad_top=0.35, pad_bottom=0.45)
         plots.residual_dots(ax, cal.names, [float(raw.get(s, np.nan)) for s in cal.names],
                             [float(calr.get(s, np.nan)) for s in cal.names], cal.noise)
-    p = doc.ensure(p, 1.6, "Calibration report")
-    p.heading("Uniform-field gradient tensor (RMS over epochs and elements)", size=11)
     traw, tcal = _res(cal, "tensor_rms_nT_per_m", "raw"), _res(cal, "tensor_rms_nT_per_m",
                                                                   "calibrated")
     floor = (cal.residuals or {}).get("tensor_noise_floor_nT_per_m")
     if tcal is None:
-        p.text("No tensor: the array needs at least 4 sensors not all on one line.")
+        p = doc.ensure(p, 0.6, "Calibration report")
+        p.space(0.05)
+        p.text(f"{no_tensor_text(cal)} The report has no tensor pages.", size=8.5)
     else:
+        p = doc.ensure(p, 1.6, "Calibration report")
+        p.heading("Uniform-field gradient tensor (RMS over epochs and elements)", size=11)
         ratio = (float(tcal) / float(floor)) if floor else np.nan
         p.table(["", "raw", "calibrated", "noise floor", "calibrated / floor"],
                 [["tensor RMS (nT/m)", fmt(traw, "{:.1f}"), fmt(tcal, "{:.2f}"),
@@ -165,6 +177,15 @@ def summary_page(doc, cal, draws, date, recording, array, notes=()):
     p.text(f"Warnings: {n}" + (" (see the last page)" if n else " (none)"), size=10,
            weight="bold")
     doc.add(p)
+
+
+def no_tensor_text(cal):
+    """Why an array has no gradient tensor, in one sentence."""
+    n = len(cal.names)
+    what = "a single sensor" if n == 1 else f"an array of {n} sensors"
+    return (f"No tensor: {what} gives no gradient tensor (it needs at least 4 sensors not all "
+            "on one line); the calibration is of each sensor's own errors"
+            + ("." if n == 1 else " and their misalignment onto the reference."))
 
 
 def coverage_page(doc, cal, recording):
@@ -230,11 +251,14 @@ def parameter_pages(doc, cal, per_page=3):
                    "posterior of each quantity; '–' where there is none (least squares gives "
                    "point estimates only). Scale and non-orthogonality come from the upper "
                    "triangular factor of each correction matrix, misalignment is the rotation "
-                   "vector onto the reference sensor's frame.", size=8)
+                   "vector onto the reference sensor's frame (none for the reference itself).",
+                   size=8)
         for s in cal.names[k:k + per_page]:
             p.heading(f"Sensor {s}" + (" (reference)" if s == cal.reference else ""), size=11)
             rows = []
             for key, label, comps, f in QUANTITY_ROWS:
+                if key == "misalignment_deg" and s == cal.reference:
+                    continue  # zero by definition: the reference's frame is the output frame
                 q = cal.sensors[s].get(key, {})
                 mean = np.atleast_1d(q.get("mean")) if q.get("mean") is not None else None
                 sd = np.atleast_1d(q.get("sd")) if q.get("sd") is not None else None
@@ -280,7 +304,7 @@ def residual_pages(doc, cal, recording, per_page=6):
             plots.residual_series(axs[0], axs[1], r["t"], r["raw"][:, i], st, "")
             plots.residual_series(axs[2], axs[3], r["t"], r["calibrated"][:, i], st, "")
             sig = cal.noise[i]
-            if np.isfinite(sig) and sig > 0:
+            if np.isfinite(sig) and sig > 0 and np.all(np.isfinite(r["calibrated"][:, i])):
                 y = np.linspace(*np.quantile(r["calibrated"][:, i], [0.0005, 0.9995]), 200)
                 n, lo, hi = len(r["t"]), *np.quantile(r["calibrated"][:, i], [0.0, 1.0])
                 width = (hi - lo) / 40
@@ -335,6 +359,8 @@ def convergence_pages(doc, cal, posterior, draws, rows_per_page=6, max_chains=8)
     rows, flagged = [], 0
     for q, v in table.items():
         per = isinstance(v["rhat"], list)
+        if not np.any(np.isfinite(v["rhat"])) and not np.any(np.isfinite(v["ess_bulk"])):
+            continue  # constant for every sensor (a one-sensor array's misalignment)
         for j, who in enumerate(cal.names if per else ["(array)"]):
             rh, eb, et = ((v["rhat"][j], v["ess_bulk"][j], v["ess_tail"][j]) if per
                           else (v["rhat"], v["ess_bulk"], v["ess_tail"]))
@@ -422,6 +448,8 @@ def pair_page(doc, cal, draws, n_points=1500, seed=0):
 
 def tensor_page(doc, cal, draws, recording):
     """Page 7: the tensor elements over the recording, with calibration bands."""
+    if tensor_operator_or_none(cal.positions)[0] is None:
+        return  # no tensor: page 1 says so, and there is no page for it
     p = doc.page("Gradient tensor over the recording")
     if recording is None:
         p.text("No recording was given: the tensor over the recording cannot be drawn.")
@@ -429,9 +457,7 @@ def tensor_page(doc, cal, draws, recording):
         return
     tb = tensor_bands(cal, draws, recording)
     if tb is None:
-        p.text("No tensor: the array needs at least 4 sensors not all on one line.")
-        doc.add(p)
-        return
+        return  # no tensor: page 1 says so, and there is no page for it
     band = tb["lo"] is not None
     p.text("Left: each element with the posterior-mean calibration (dots) and, when there are "
            "draws, its 90 % calibration band (grey). Every draw is a complete calibration applied "

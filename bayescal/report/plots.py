@@ -15,6 +15,7 @@ __all__ = [
     "BAND",
     "INK",
     "band_width",
+    "cell_map",
     "intervals",
     "pair_plot",
     "residual_dots",
@@ -87,11 +88,14 @@ def sphere_coverage(ax, u, missing=()):
 
 def residual_series(ax_t, ax_h, t, r, style, label, bins=40):
     """A residual against time, with its histogram on a shared vertical axis."""
+    r = np.where(np.isfinite(r), r, np.nan)  # a diverged calibration must not stop the report
     k = _thin(len(t), 5000)
     ax_t.plot(t[k], r[k], ls="none", marker=".", ms=1.2, color=style["color"], rasterized=True)
     ax_t.set_ylabel(label)
     ax_t.yaxis.set_major_locator(MaxNLocator(4))
-    ax_h.hist(r, bins=bins, orientation="horizontal", color=BAND, linewidth=0)
+    fin = r[np.isfinite(r)]
+    if len(fin) and np.ptp(fin) < np.finfo(float).max / 4:
+        ax_h.hist(fin, bins=bins, orientation="horizontal", color=BAND, linewidth=0)
     ax_h.tick_params(labelleft=False)
     ax_h.xaxis.set_major_locator(MaxNLocator(2))
 
@@ -247,3 +251,44 @@ def intervals(ax, rows, labels, styles=None, unit=""):
     ax.xaxis.set_major_locator(MaxNLocator(3))
     if unit:
         ax.set_xlabel(unit)
+
+
+def cell_map(ax, values, limit, label=""):
+    """Values per equal-area direction cell on a Mollweide map (blank where NaN).
+
+    Parameters
+    ----------
+    ax : Axes with ``projection="mollweide"``
+    values : sequence of float (N_BANDS * N_SECTORS)
+        One value per cell of :func:`bayescal.calib.coverage.cell_index`.
+    limit : float
+        The colour scale runs from ``-limit`` to ``+limit``.
+    label : str
+        The colour bar's label.
+    """
+    v = np.asarray(values, float).reshape(N_BANDS, N_SECTORS)
+    lon = np.linspace(-np.pi, np.pi, N_SECTORS + 1)
+    lat = np.arcsin(np.linspace(-1.0, 1.0, N_BANDS + 1))
+    sub = 8
+    lon_f = np.linspace(-np.pi, np.pi, N_SECTORS * sub + 1)
+    lat_f = np.arcsin(np.linspace(-1.0, 1.0, N_BANDS * sub + 1))
+    vf = np.repeat(np.repeat(v, sub, axis=0), sub, axis=1)
+    mesh = ax.pcolormesh(lon_f, lat_f, np.ma.masked_invalid(vf), cmap="RdBu_r", vmin=-limit,
+                         vmax=limit, linewidth=0, shading="flat", rasterized=True)
+    dense = np.linspace(-np.pi / 2, np.pi / 2, 100)
+    for lo in lon:
+        ax.plot(np.full_like(dense, lo), dense, color="#8c8c8c", lw=0.4)
+    dense = np.linspace(-np.pi, np.pi, 200)
+    for la in lat[1:-1]:
+        ax.plot(dense, np.full_like(dense, la), color="#8c8c8c", lw=0.4)
+    for lab, d in zip(DIRECTION_LABELS[:6], DIRECTIONS[:6], strict=True):
+        lo, la = np.arctan2(d[1], d[0]), np.arcsin(d[2])
+        ax.annotate(lab, (lo, la), ha="center", va="center", fontsize=6.5,
+                    bbox={"facecolor": "white", "edgecolor": "none", "pad": 0.3, "alpha": 0.7})
+    ax.set_xticklabels([])
+    ax.set_yticklabels([])
+    ax.grid(False)
+    cb = ax.figure.colorbar(mesh, ax=ax, orientation="vertical", fraction=0.03, pad=0.02)
+    cb.set_label(label, fontsize=7)
+    cb.ax.tick_params(labelsize=6.5)
+    return mesh

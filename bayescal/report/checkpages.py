@@ -1,0 +1,129 @@
+"""The report's model-checking page: posterior predictive checks, held-out validation, units.
+
+Reads ``diagnostics["model_checks"]``, ``["holdout"]`` and ``["units"]`` of a
+calibration (:mod:`bayescal.validation`) and lays them out on one page (more
+when there are many sensors): a table of every check with its statistic,
+p-value and verdict, a map on the sphere of the mean residual per direction
+cell against what the noise gives, and the held-out residual and predictive
+band coverage beside the in-sample residual.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from bayescal.report import plots
+
+__all__ = ["model_check_page"]
+
+DASH = "–"
+
+
+def _f(v, f="{:.3g}"):
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        return DASH
+    return f.format(x) if np.isfinite(x) else DASH
+
+
+def _p(p):
+    try:
+        x = float(p)
+    except (TypeError, ValueError):
+        return DASH
+    if not np.isfinite(x):
+        return DASH
+    return "< 1e-16" if x < 1e-16 else f"{x:.2g}"
+
+
+def _rows(s, c, level):
+    d, t, tp = c["direction"], c["time"], c.get("temperature")
+    rows = [[s, "direction (72 cells)", f"chi2 {_f(d['statistic'], '{:.4g}')}",
+             f"chi2({d['dof']})", _p(d["p_value"]), d["verdict"]],
+            ["", "lag-1 autocorrelation",
+             f"{_f(t['lag1_destructured'], '{:.3f}')} ({_f(t['lag1'], '{:.2f}')} raw)",
+             "N(0, 1/N)", _p(t["lag1_p"]), t["correlation_verdict"]],
+            ["", "drift (20 blocks)", f"chi2 {_f(t['drift_statistic'], '{:.4g}')}",
+             f"chi2({t['drift_dof']})", _p(t["drift_p"]), t["drift_verdict"]]]
+    if tp:
+        rows.append(["", "temperature", f"{_f(tp['slope_nT_per_degC'], '{:+.3g}')} nT/degC",
+                     "t test", _p(tp["p_value"]), tp["verdict"]])
+    return rows
+
+
+def model_check_page(doc, cal):
+    """The model-checking page (nothing when the calibration holds no checks)."""
+    d = cal.diagnostics or {}
+    mc = d.get("model_checks")
+    if not mc:
+        return
+    if "sensors" not in mc:
+        p = doc.page("Model checks")
+        p.text(f"No model checks: {mc.get('skipped', 'not run')}.", size=10)
+        doc.add(p)
+        return
+    p = doc.page("Model checks")
+    level = mc["level"]
+    p.text("Posterior predictive checks of the calibrated total-field residual |B| − F. The "
+           "model says it is white Gaussian noise of the estimated sd, apart from rare spikes. "
+           f"Each check has a statistic, its distribution under the model, a p-value and a "
+           f"verdict at level {level:.2g} (family-wise {100 * mc['alpha']:.0f} % over the "
+           f"{mc['tests']} tests, Bonferroni). The autocorrelation is of the residual less "
+           "its direction structure (raw in brackets).", size=8)
+    rows = []
+    for s, c in mc["sensors"].items():
+        rows += _rows(s, c, level)
+    p = doc.table(p, "Model checks", ["sensor", "check", "statistic", "under the model",
+                                      "p", "verdict"], rows,
+                  [0.1, 0.25, 0.22, 0.15, 0.12, 0.16], align="llrrrl", size=7.5)
+    sp = mc["spikes"]
+    verdict = "MISFIT: the residual is structured beyond noise" if mc["misfit"] else \
+        "no structure beyond noise"
+    p.text(f"Verdict: {verdict}. Spike test: {sp['spike_epochs']} of {mc['epochs']} epochs "
+           f"beyond {sp['threshold_z']:.2f} robust sds (family-wise {100 * sp['family_alpha']:.0f}"
+           " % over every epoch and sensor)"
+           + (f"; the robust likelihood down-weighted {sp['downweighted_by_likelihood']}"
+              if sp.get("downweighted_by_likelihood") is not None else "") + ".",
+           size=8.5, weight="bold")
+    names = list(mc["sensors"])[:2]
+    for s in names:
+        c = mc["sensors"][s]["direction"]
+        z = np.asarray(c["cell_z"], float)
+        if not np.any(np.isfinite(z)) or p.remaining < 3.2:
+            continue
+        lim = max(3.0, float(np.nanmax(np.abs(z))))
+        gs = p.grid(3.0, pad_left=0.0, pad_right=0.4, pad_bottom=0.15, pad_top=0.3)
+        ax = p.fig.add_subplot(gs[0, 0], projection="mollweide")
+        plots.cell_map(ax, z, lim, "cell mean / (σ/√n)")
+        ax.set_title(f"sensor {s}: mean residual per direction cell, in units of what the noise "
+                     f"gives (structure rms {_f(c['structure_rms_nT'])} nT)", fontsize=8, pad=10)
+    p.text("Map: each equal-area cell of calibrated field direction coloured by its mean residual "
+           "over the noise's standard error; under the model these are standard normal (|z| "
+           "above 3 is rare), blank cells hold no epoch. A pattern of large values is a misfit "
+           "over direction: nonlinearity, soft iron the model lacks, or a field that is not "
+           "uniform.", size=7.5)
+    p = _holdout_block(doc, doc.ensure(p, 1.6, "Model checks"), d.get("holdout"))
+    doc.add(p)
+
+
+def _holdout_block(doc, p, h):
+    """The held-out validation: text and table; returns the page it ends on."""
+    p.space(0.08)
+    p.heading("Held-out validation", size=11)
+    if not h or "sensors" not in h:
+        why = (h or {}).get("skipped", "not run")
+        p.text(f"Not done: {why}.", size=8.5)
+        return p
+    lv = 100 * h["level"]
+    p.text(f"The recording cut into {h['blocks']} consecutive blocks: the least-squares "
+           f"calibration of the even blocks ({h['train_epochs']} epochs) predicts the odd ones "
+           f"({h['test_epochs']}). The {lv:.0f} % predictive band of |B| combines the training "
+           f"residual's sd with the calibration's uncertainty ({h['uncertainty']}); "
+           f"{lv - 5:.0f}-{lv + 5:.0f} % of held-out epochs inside it is honest.", size=8)
+    rows = [[s, _f(v["in_sample_rms_nT"]), _f(v["held_out_rms_nT"]), _f(v["ratio"], "{:.2f}"),
+             _f(100 * v["band_coverage"], "{:.1f} %"), _f(v["band_halfwidth_nT"]), v["verdict"]]
+            for s, v in h["sensors"].items()]
+    return doc.table(p, "Model checks", ["sensor", "in sample (nT)", "held out (nT)", "ratio",
+                                  f"inside {lv:.0f} % band", "half-width (nT)", "verdict"],
+              rows, [0.1, 0.15, 0.15, 0.1, 0.17, 0.15, 0.18], size=7.5)
