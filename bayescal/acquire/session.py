@@ -170,7 +170,7 @@ class AcquisitionResult:
         """The one-line final summary."""
         rej = f"{self.n_rejected} rejected line{'' if self.n_rejected == 1 else 's'}"
         if self.n_rejected:
-            kinds = ", ".join(f"{n} {c}" for c, n in self.rejected.most_common(3))
+            kinds = ", ".join(f"{n} {c}" for c, n in self.rejected.most_common())  # every one
             rej += f" ({kinds}; see {self.rejected_log})"
         if self.samples == 0:
             return (f"no good line received from {self.port} in {self.duration_s:.1f} s, {rej}; "

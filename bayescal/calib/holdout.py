@@ -72,7 +72,7 @@ def holdout(x, F, ref_index, names, level=0.9, draws=None, n_blocks=N_BLOCKS, ma
         pooled ``band_coverage``.
     """
     x = np.asarray(x, float)
-    N, S = x.shape[:2]
+    N = x.shape[0]
     if N < MIN_EPOCHS:
         return None
     F = np.broadcast_to(np.asarray(F, float), (N,))

@@ -16,11 +16,12 @@ from bayescal.qa.accept import evaluate, format_acceptance, read_spec
 
 
 def add_arguments(p):
-    """Add the verb's options."""
-    p.add_argument("outdir", metavar="OUTDIR", help="calibrate output folder")
-    p.add_argument("--spec", required=True, metavar="SPEC.toml", help="acceptance spec")
+    """Add the verb's options (help style: what it is (unit; default: X))."""
+    p.add_argument("outdir", metavar="OUTDIR", help="calibrate output folder (required)")
+    p.add_argument("--spec", required=True, metavar="SPEC.toml",
+                   help="acceptance spec TOML (required)")
     p.add_argument("-o", "--output", metavar="CERTIFICATE.pdf",
-                   help="certificate PDF to write (default OUTDIR/certificate.pdf)")
+                   help="certificate PDF to write (default: OUTDIR/certificate.pdf)")
 
 
 def run(args):

@@ -21,26 +21,32 @@ from bayescal.io.arrayfile import read_array
 def add_arguments(p):
     """Add the verb's options."""
     p.add_argument("--port", required=True, metavar="URL",
-                   help="device path, pty, socket://host:port or any pyserial URL")
-    p.add_argument("--baud", type=int, default=115200, help="baud rate (default 115200)")
-    p.add_argument("--array", required=True, help="array TOML file (sensors, [acquisition])")
-    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
-    p.add_argument("--samples", type=int, metavar="N", help="stop after N good rows")
+                   help="device path, pty, socket://host:port or any pyserial URL (required)")
+    p.add_argument("--baud", type=int, default=115200, help="baud rate (bit/s; default: 115200)")
+    p.add_argument("--array", required=True, metavar="ARRAY.toml",
+                   help="array TOML file: sensors, [acquisition] (required)")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (s; "
+                   "default: no limit)")
+    p.add_argument("--samples", type=int, metavar="N", help="stop after N good rows (default: no "
+                   "limit)")
     p.add_argument("--coverage", type=float, metavar="F",
-                   help="stop when the fraction F (0..1) of the sphere of field directions "
-                        "is covered (reference sensor)")
-    p.add_argument("-o", "--output", required=True, help="recording CSV to write")
+                   help="stop when the fraction F of the sphere of field directions is covered, "
+                        "reference sensor (0..1; default: no limit)")
+    p.add_argument("-o", "--output", required=True, metavar="REC.csv",
+                   help="recording CSV to write (required)")
     p.add_argument("--rejected-log", metavar="PATH",
-                   help="side log of rejected lines (default OUTPUT.rejected.log)")
+                   help="side log of rejected lines (default: REC.csv.rejected.log)")
     p.add_argument("--timeout", type=float, default=10.0, metavar="S",
-                   help="stop when the device sends nothing for S seconds (default 10; 0: never)")
+                   help="stop when the device sends nothing for S seconds, 0: never (s; default: "
+                        "10)")
     p.add_argument("--max-t-lead", type=float, default=MAX_T_LEAD_S, metavar="S",
                    help="reject a line whose device time stamp runs more than S s (+2 %%) ahead "
-                        f"of the host clock (default {MAX_T_LEAD_S:g}; 0: no check, for a "
-                        "replay faster than real time)")
+                        "of the host clock; 0: no check, for a replay faster than real time "
+                        f"(s; default: {MAX_T_LEAD_S:g})")
     p.add_argument("--force", action="store_true",
-                   help="overwrite an existing recording (replaced when the first good line "
-                        "arrives, so a session that receives nothing leaves it as it was)")
+                   help="overwrite an existing recording, replaced when the first good line "
+                        "arrives, so a session that receives nothing leaves it as it was "
+                        "(default: off)")
 
 
 def _install_handlers(stop):

@@ -14,37 +14,45 @@ from bayescal.pipeline import calibrate
 
 def add_arguments(p):
     """Add the verb's options."""
-    p.add_argument("recording", help="recording CSV (bayescal format)")
-    p.add_argument("--array", required=True, help="array TOML file")
-    p.add_argument("-o", "--output", required=True, help="output folder")
-    p.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
+    p.add_argument("recording", help="recording CSV, bayescal format (required)")
+    p.add_argument("--array", required=True, metavar="ARRAY.toml",
+                   help="array TOML file (required)")
+    p.add_argument("-o", "--output", required=True, metavar="OUTDIR",
+                   help="output folder (required)")
+    p.add_argument("--seed", type=int, default=0, help="sampler seed (default: 0)")
     p.add_argument("--method", choices=("bayes", "ls"), default="bayes",
-                   help="bayes (default): joint posterior by MCMC; ls: the seed paper's two stages")
-    p.add_argument("--no-report", action="store_true", help="do not write report.pdf")
+                   help="bayes: joint posterior by MCMC; ls: the seed paper's two stages "
+                        "(default: bayes)")
+    p.add_argument("--no-report", action="store_true",
+                   help="do not write report.pdf (default: off)")
     p.add_argument("--skip-bad", action="store_true",
-                   help="skip bad rows (reported) instead of stopping at the first")
+                   help="skip bad rows (reported) instead of stopping at the first (default: off)")
     p.add_argument("--max-seconds", type=float, default=300.0,
-                   help="sampling budget in seconds (default 300)")
+                   help="sampling budget (s; default: 300)")
     p.add_argument("--max-steps", type=int, default=200_000,
-                   help="sampling budget in ensemble steps (default 200000)")
+                   help="sampling budget in ensemble steps (default: 200000)")
     p.add_argument("--no-robust", action="store_true",
-                   help="Gaussian likelihood for every epoch (no spike down-weighting)")
+                   help="Gaussian likelihood for every epoch, no spike down-weighting (default: "
+                        "off)")
     p.add_argument("--field-nT", type=float, metavar="F",
-                   help="the site's total field in nT, replacing the array file's [field] "
-                        "(default: the array file's)")
+                   help="the site's total field, replacing the array file's [field] "
+                        "(nT; default: the array file's)")
     p.add_argument("--field-sd-nT", type=float, metavar="S",
-                   help="its sd in nT (default: the array file's sd_nT, 20 when it has none)")
+                   help="the sd of the site's total field (nT; default: the array file's sd_nT, 20 "
+                        "when it has none)")
     p.add_argument("--igrf", metavar="LAT,LON,ALT_M,DATE",
-                   help="the site's total field from the IGRF at latitude and longitude (deg), "
-                        "altitude (m) and date (YYYY-MM-DD), replacing the array file's [field] "
-                        "(default: the array file's)")
+                   help="the site's total field from the IGRF at latitude and longitude, altitude "
+                        "and date, replacing the array file's [field] (deg, deg, m, YYYY-MM-DD; "
+                        "default: the array file's)")
     p.add_argument("--no-holdout", action="store_true",
-                   help="skip the held-out validation (default: on from 200 epochs; it "
-                        "calibrates half the recording by least squares, about a second)")
+                   help="skip the held-out validation, which calibrates half the recording by "
+                        "least squares, about a second (default: off: validation from 200 "
+                        "epochs)")
     p.add_argument("--static", metavar="STATIC.csv",
                    help="a recording of the same sensors at rest: their noise measured "
                         "independently of the fit (detrended, per axis), compared with the "
-                        "noise the calibration leaves (a 'misfit' warning when clearly larger)")
+                        "noise the calibration leaves, a 'misfit' warning when clearly larger "
+                        "(default: none)")
 
 
 def site_field(array, field_nT=None, field_sd_nT=None, igrf=None):

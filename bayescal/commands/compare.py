@@ -2,7 +2,8 @@
 
 Prints one line per figure of merit ("A better (P=0.99)", "B better (P=...)"
 or "no clear difference", see :mod:`bayescal.compare` for the threshold) and
-writes the comparison PDF. Exit status 0; 2 for a missing or unreadable folder.
+writes the comparison PDF. Exit status 0; 2 for a missing or unreadable folder, or two
+folders that are not builds of the same array (sensor count or positions differ).
 """
 
 from __future__ import annotations
@@ -15,12 +16,14 @@ from bayescal.qa.compare import compare, format_comparison
 
 def add_arguments(p):
     """Add the verb's options."""
-    p.add_argument("outdir_a", metavar="OUTDIR_A", help="calibrate output folder of build A")
-    p.add_argument("outdir_b", metavar="OUTDIR_B", help="calibrate output folder of build B")
+    p.add_argument("outdir_a", metavar="OUTDIR_A",
+                   help="calibrate output folder of build A (required)")
+    p.add_argument("outdir_b", metavar="OUTDIR_B",
+                   help="calibrate output folder of build B (required)")
     p.add_argument("-o", "--output", required=True, metavar="COMPARE.pdf",
-                   help="comparison PDF to write")
+                   help="comparison PDF to write (required)")
     p.add_argument("--seed", type=int, default=0,
-                   help="seed of the random pairing of posterior draws (default 0)")
+                   help="seed of the random pairing of posterior draws (default: 0)")
 
 
 def run(args):

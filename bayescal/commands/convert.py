@@ -18,49 +18,56 @@ from bayescal.io.recording import write_recording
 
 def add_arguments(p):
     """Add the verb's options."""
-    p.add_argument("input", metavar="IN.csv", help="the logger's CSV file")
+    p.add_argument("input", metavar="IN.csv", help="the logger's CSV file (required)")
     p.add_argument("-o", "--output", required=True, metavar="OUT.csv",
-                   help="bayescal recording to write")
+                   help="bayescal recording to write (required)")
     p.add_argument("--preset", choices=sorted(PRESETS),
                    help="defaults for a known logger: " + "; ".join(
-                       f"{k}: {v['about']}" for k, v in sorted(PRESETS.items())))
+                       f"{k}: {v['about']}" for k, v in sorted(PRESETS.items()))
+                   + " (default: none)")
     p.add_argument("--sensor", default="s1", metavar="NAME",
-                   help="sensor name of the output columns NAME_x,NAME_y,NAME_z (default s1)")
+                   help="sensor name of the output columns NAME_x,NAME_y,NAME_z (default: s1)")
     p.add_argument("--columns", metavar="x=COL,y=COL,z=COL",
-                   help="source columns of the three axes (names or 1-based numbers); "
-                        "default: the one x,y,z triple of the header")
+                   help="source columns of the three axes, names or 1-based numbers (default: the "
+                        "one x,y,z triple of the header)")
     tg = p.add_mutually_exclusive_group()
-    tg.add_argument("--time", metavar="COL", help="source time column (default: t, t_s, time, "
-                                                  "time_ms, ... when present)")
+    tg.add_argument("--time", metavar="COL",
+                    help="source time column (s, or as --time-unit; default: t, t_s, time, "
+                         "time_ms, ... when present)")
     tg.add_argument("--rate", type=float, metavar="HZ",
-                    help="sample rate when there is no time column: t = i / HZ")
+                    help="sample rate when there is no time column: t = i / HZ (Hz; default: the "
+                         "preamble's Fs line, else a time column)")
     p.add_argument("--time-unit", choices=("s", "ms", "us"),
-                   help="unit of the time column (default from its name, else s)")
+                   help="unit of the time column (default: from its name, else s)")
     p.add_argument("--unit", metavar="|".join(UNITS),
                    help="unit of the source field (default: the columns' suffix, e.g. _gauss)")
     p.add_argument("--counts-per-gauss", type=float, metavar="N",
-                   help="with --unit counts: the sensor's sensitivity in LSB per gauss")
+                   help="with --unit counts: the sensor's sensitivity (LSB per gauss; default: "
+                        "the preset's)")
     p.add_argument("--scale-nT", type=float, metavar="K", dest="scale_nT",
-                   help="multiply raw numbers by K to get nT (instead of --unit)")
+                   help="multiply raw numbers by K to get nT, instead of --unit (nT per unit; "
+                        "default: none)")
     p.add_argument("--f-ref", metavar="COL", help="source column of a scalar reference "
-                                                 "magnetometer, written as F_ref")
+                                                 "magnetometer, written as F_ref (default: "
+                                                 "the preset's, else a column F_ref)")
     p.add_argument("--skip-lines", type=int, metavar="N",
                    help="lines before the header (default: found automatically)")
     p.add_argument("--keep", metavar="COL[,COL...]", default="",
-                   help="further numeric source columns to keep as extra columns")
+                   help="further numeric source columns to keep as extra columns, e.g. a "
+                        "temperature (default: none)")
     p.add_argument("--skip-bad", action="store_true",
-                   help="skip bad rows (counted and listed) instead of stopping")
+                   help="skip bad rows (counted and listed) instead of stopping (default: off)")
     p.add_argument("--name", help="array name (default: the output file's name)")
     p.add_argument("--array-out", metavar="ARRAY.toml",
-                   help="also write a one-sensor array file for the recording")
+                   help="also write a one-sensor array file for the recording (default: none)")
     p.add_argument("--sensor-type", choices=("mems", "fluxgate"),
                    help="for --array-out (default: the preset's, else mems for gauss or "
                         "counts, fluxgate otherwise)")
     p.add_argument("--field-nT", type=float, metavar="F", dest="field_nT",
-                   help="for --array-out: the site's total field (default: the median F_ref, "
+                   help="for --array-out: the site's total field (nT; default: the median F_ref, "
                         "else 50000 with a wide sd)")
     p.add_argument("--field-sd-nT", type=float, metavar="SD", dest="field_sd_nT",
-                   help="for --array-out: the sd of --field-nT (default 100)")
+                   help="for --array-out: the sd of --field-nT (nT; default: 100)")
 
 
 def _same(a, b):

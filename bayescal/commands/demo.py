@@ -27,12 +27,14 @@ def _args(module, argv):
 
 
 def add_arguments(p):
-    """Add the verb's options."""
-    p.add_argument("-o", "--output", default=os.path.join("reports", "demo"),
-                   help="output folder (default reports/demo)")
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--n", type=int, default=3000, help="calibration epochs (3000)")
-    p.add_argument("--noise-nT", type=float, default=1.0)
+    """Add the verb's options (help style: what it is (unit; default: X))."""
+    p.add_argument("-o", "--output", default=os.path.join("reports", "demo"), metavar="OUTDIR",
+                   help="output folder (default: reports/demo)")
+    p.add_argument("--seed", type=int, default=1, help="seed of everything random (default: 1)")
+    p.add_argument("--n", type=int, default=3000,
+                   help="epochs of the calibration recording (default: 3000)")
+    p.add_argument("--noise-nT", type=float, default=1.0,
+                   help="white noise sd per axis (nT; default: 1)")
 
 
 def run(args):

@@ -17,7 +17,8 @@ from bayescal.errors import InputError
 
 def add_arguments(p):
     """Add the verb's options."""
-    p.add_argument("outdir", metavar="OUTDIR", help="a calibrate output folder (calibration.json)")
+    p.add_argument("outdir", metavar="OUTDIR",
+                   help="a calibrate output folder: calibration.json (required)")
     p.add_argument("-o", "--output", metavar="REPORT.pdf",
                    help="the PDF to write (default: OUTDIR/report.pdf)")
     p.add_argument("--recording", metavar="REC.csv",

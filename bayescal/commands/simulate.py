@@ -22,22 +22,31 @@ def _vec3(text, what):
 
 
 def add_arguments(p):
-    """Add the verb's options."""
-    p.add_argument("--array", required=True, help="array TOML file")
-    p.add_argument("--n", type=int, default=3000, help="number of epochs (default 3000)")
-    p.add_argument("--noise-nT", type=float, default=1.0, help="noise sd per axis (default 1)")
-    p.add_argument("--attitudes", choices=ATTITUDES, default="sphere")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--rate-hz", type=float, default=10.0, help="sample rate (default 10)")
+    """Add the verb's options (help style: what it is (unit; default: X))."""
+    p.add_argument("--array", required=True, metavar="ARRAY.toml",
+                   help="array TOML file: sensors, positions, site field (required)")
+    p.add_argument("--n", type=int, default=3000, help="number of epochs (default: 3000)")
+    p.add_argument("--noise-nT", type=float, default=1.0,
+                   help="white noise sd per axis (nT; default: 1)")
+    p.add_argument("--attitudes", choices=ATTITUDES, default="sphere",
+                   help="how the array is turned (default: sphere)")
+    p.add_argument("--seed", type=int, default=0, help="seed of everything random (default: 0)")
+    p.add_argument("--rate-hz", type=float, default=10.0, help="sample rate (Hz; default: 10)")
     p.add_argument("--drift-nT", type=float, default=0.0,
-                   help="field drift amplitude; adds an F_ref column")
-    p.add_argument("--spikes", type=float, default=0.0, help="fraction of epochs with a spike")
-    p.add_argument("--spike-nT", type=float, default=2000.0)
-    p.add_argument("--dipole-at", metavar="X,Y,Z", help="dipole position (m, world frame)")
+                   help="amplitude of a drift of the total field; nonzero adds an F_ref column "
+                        "(nT; default: 0)")
+    p.add_argument("--spikes", type=float, default=0.0,
+                   help="fraction of epochs with a spike (0..1; default: 0)")
+    p.add_argument("--spike-nT", type=float, default=2000.0,
+                   help="size of a spike on every axis (nT; default: 2000)")
+    p.add_argument("--dipole-at", metavar="X,Y,Z",
+                   help="position of a magnetic dipole (m, world frame; default: no dipole)")
     p.add_argument("--dipole-moment", metavar="MX,MY,MZ", default="0,0,100",
-                   help="dipole moment (A m^2), default 0,0,100")
-    p.add_argument("-o", "--output", required=True, help="recording CSV to write")
-    p.add_argument("--truth", help="truth JSON to write (calibration-JSON shape)")
+                   help="the dipole's moment (A m^2; default: 0,0,100)")
+    p.add_argument("-o", "--output", required=True, metavar="REC.csv",
+                   help="recording CSV to write (required)")
+    p.add_argument("--truth", metavar="TRUTH.json",
+                   help="truth JSON to write, in the calibration JSON's shape (default: none)")
 
 
 def run(args):

@@ -36,7 +36,7 @@ from bayescal.errors import InputError
 from bayescal.io.draws import load_result
 
 __all__ = ["THRESHOLD", "Comparison", "FigureResult", "compare", "figures_of_merit",
-           "format_comparison", "prob_lower"]
+           "format_comparison", "prob_lower", "same_array"]
 
 THRESHOLD = 0.95
 
@@ -182,6 +182,33 @@ def _pair_sensors(ca, cb):
     return [], []
 
 
+GEOMETRY_TOL_M = 1e-3  #: sensor positions of two builds of one array agree to this (m)
+
+
+def same_array(ca, cb, where=None):
+    """Refuse two calibrations that are not builds of the same array (InputError, exit 2).
+
+    Builds of one array have as many sensors, and the sensors sit at the same
+    positions (to :data:`GEOMETRY_TOL_M`), in the order of the array file or
+    matched by name. Figures of merit of different arrays (one sensor against
+    four; a cross against a ring) are not comparable: their noise floors and
+    worst-sensor figures measure different things.
+    """
+    na, nb = len(ca.names), len(cb.names)
+    if na != nb:
+        raise InputError(f"not builds of the same array: A ({ca.array}) has {na} sensor"
+                         f"{'s' if na != 1 else ''}, B ({cb.array}) has {nb}; compare "
+                         "builds of one array design", where)
+    pa = np.asarray(ca.positions, float)
+    pb = np.asarray(cb.positions, float)
+    if set(ca.names) == set(cb.names):
+        pb = pb[[cb.names.index(s) for s in ca.names]]
+    if pa.shape == pb.shape and np.max(np.abs(pa - pb), initial=0.0) > GEOMETRY_TOL_M:
+        k = int(np.argmax(np.max(np.abs(pa - pb), axis=1)))
+        raise InputError(f"not builds of the same array: sensor {ca.names[k]} sits at "
+                         f"{pa[k].tolist()} m in A and {pb[k].tolist()} m in B", where)
+
+
 def compare(path_a, path_b, seed=0, n_pairs=4000):
     """Compare two calibrate output folders.
 
@@ -201,13 +228,13 @@ def compare(path_a, path_b, seed=0, n_pairs=4000):
     Raises
     ------
     InputError
-        When a folder is missing or unreadable.
+        When a folder is missing or unreadable, or the two are not builds of
+        the same array (:func:`same_array`).
     """
     A, B = load_result(path_a), load_result(path_b)
+    same_array(A.calibration, B.calibration, path_b)
     notes = A.notes + B.notes
     sa, sb = _pair_sensors(A.calibration, B.calibration)
-    if not sa:
-        notes.append("the builds have different numbers of sensors: no per-sensor noise figures")
     for lab, r in (("A", A), ("B", B)):
         if r.calibration.method == "bayes" and not r.calibration.converged:
             notes.append(f"{lab} did not converge: its probabilities are not to be trusted")
@@ -222,6 +249,10 @@ def compare(path_a, path_b, seed=0, n_pairs=4000):
     for k, key in enumerate([k for k in fa if k in fb]):
         label, unit, a = fa[key]
         b = fb[key][2]
+        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+            figs.append(FigureResult(key, label, unit, a, b, None,
+                                     "not comparable (a value is missing or not finite)"))
+            continue
         p = prob_lower(a, b, n_pairs, seed + k) if probs else None
         figs.append(FigureResult(key, label, unit, a, b, p, _verdict(p, a, b)))
     return Comparison(a=A, b=B, figures=figs, probabilities=probs, seed=seed, notes=notes)

@@ -77,12 +77,17 @@ def write_report(path, cal, posterior=None, recording=None, array=None):
             path, title=f"calibration report, {cal.array}",
             subject=f"Calibration of magnetometer array {cal.array} ({cal.method})",
             date=fixed_date(date), date_text=date or "date not recorded") as doc:
-        rp.summary_page(doc, cal, draws, date, recording, array, notes)
+        table = None
+        if posterior is not None and cal.method == "bayes":
+            from bayescal.report.data import convergence_table
+
+            table = convergence_table(posterior, cal.names)
+        rp.summary_page(doc, cal, draws, date, recording, array, notes, table=table)
         rp.coverage_page(doc, cal, recording)
         rp.parameter_pages(doc, cal)
         rp.residual_pages(doc, cal, recording)
         model_check_page(doc, cal)
-        rp.convergence_pages(doc, cal, posterior, draws)
+        rp.convergence_pages(doc, cal, posterior, draws, table=table)
         rp.pair_page(doc, cal, draws)
         rp.tensor_page(doc, cal, draws, recording)
         rp.warnings_page(doc, cal, notes)

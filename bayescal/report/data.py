@@ -20,9 +20,12 @@ __all__ = [
     "ESS_MIN",
     "RHAT_MAX",
     "convergence_table",
+    "flagged",
     "reference_directions",
     "report_date",
     "residual_series",
+    "rhat_text",
+    "table_extremes",
     "tensor_bands",
 ]
 
@@ -121,6 +124,36 @@ def tensor_bands(cal, draws, recording, n_draws=200, level=0.9, max_epochs=3000,
     floor = op.noise_sd(noise) if np.all(np.isfinite(noise)) else np.full(6, np.nan)
     return {"t": np.asarray(recording.t, float)[k], "point": point, "lo": lo, "hi": hi,
             "floor_sd": floor, "columns": cols, "method": op.method}
+
+
+def rhat_text(rh):
+    """An R-hat as the report prints it: 4 decimals (the one rounding)."""
+    return f"{float(rh):.4f}"
+
+
+def flagged(rh, eb, et):
+    """Whether a row of the convergence table fails the criteria, judged on the printed values.
+
+    R-hat is compared after the report's rounding (:func:`rhat_text`), so a
+    value printed 1.0100 is never flagged and one printed 1.0101 always is, on
+    every page (the one comparison).
+    """
+    def fin(v):
+        return v is not None and np.isfinite(v)
+    return bool((fin(rh) and float(rhat_text(rh)) > RHAT_MAX) or (fin(eb) and eb < ESS_MIN)
+                or (fin(et) and et < ESS_MIN))
+
+
+def table_extremes(table):
+    """Worst R-hat and smallest bulk and tail ESS over a :func:`convergence_table`."""
+    def vals(key):
+        out = []
+        for v in table.values():
+            x = v[key]
+            out += [float(a) for a in (x if isinstance(x, list) else [x]) if np.isfinite(a)]
+        return out
+    rh, eb, et = vals("rhat"), vals("ess_bulk"), vals("ess_tail")
+    return (max(rh) if rh else np.nan, min(eb) if eb else np.nan, min(et) if et else np.nan)
 
 
 def _reduce(da, names, how):

@@ -14,8 +14,10 @@ from bayescal.report.data import (
     ESS_MIN,
     RHAT_MAX,
     convergence_table,
+    flagged,
     reference_directions,
     residual_series,
+    table_extremes,
     tensor_bands,
 )
 
@@ -70,15 +72,34 @@ def _format_for(sd, default):
     return f"{{:.{digits}f}}"
 
 
-def verdict(cal):
-    """The convergence verdict in words and the line that explains it."""
+def verdict(cal, table=None):
+    """The convergence verdict in words and the line that explains it.
+
+    With the per-quantity ``table`` (:func:`convergence_table`), the numbers are
+    the worst over the sampled parameters and the table together, so page 1
+    and the convergence page print the same R-hat, judged the same way
+    (:func:`~bayescal.report.data.flagged`).
+    """
     d = cal.diagnostics or {}
     if cal.method != "bayes":
         return "NOT SAMPLED", ("Least squares gives one point estimate: no posterior was sampled, "
                                "so there are no uncertainties and nothing to converge.")
-    detail = (f"R-hat max {fmt(d.get('rhat_max'), '{:.4f}')}, bulk ESS min "
-              f"{fmt(d.get('ess_bulk_min'), '{:.0f}')}, tail ESS min "
-              f"{fmt(d.get('ess_tail_min'), '{:.0f}')}, {fmt(d.get('draws'), '{:.0f}')} draws")
+    rh, eb, et = d.get("rhat_max"), d.get("ess_bulk_min"), d.get("ess_tail_min")
+    n_flag = 0
+    if table:
+        trh, teb, tet = table_extremes(table)
+        rh = np.nanmax([np.nan if rh is None else rh, trh])
+        eb = np.nanmin([np.nan if eb is None else eb, teb])
+        et = np.nanmin([np.nan if et is None else et, tet])
+        n_flag = sum(flagged(*row) for row in _table_rows(table, cal.names))
+    detail = (f"R-hat max {fmt(rh, '{:.4f}')}, bulk ESS min "
+              f"{fmt(eb, '{:.0f}')}, tail ESS min "
+              f"{fmt(et, '{:.0f}')}, {fmt(d.get('draws'), '{:.0f}')} draws")
+    if cal.converged and n_flag:
+        return "CONVERGED", (f"The sampled parameters converged, but {n_flag} derived "
+                             f"quantit{'y' if n_flag == 1 else 'ies'} of the convergence page "
+                             f"miss the criteria (R-hat <= {RHAT_MAX}, ESS >= {ESS_MIN}): "
+                             f"{detail}.")
     if cal.converged:
         return "CONVERGED", f"The posterior converged: {detail}."
     return "NOT CONVERGED", (f"Do not use these numbers: the posterior did not converge ({detail})."
@@ -97,7 +118,7 @@ def _res(cal, key, which):
     return ((cal.residuals or {}).get(key) or {}).get(which)
 
 
-def summary_page(doc, cal, draws, date, recording, array, notes=()):
+def summary_page(doc, cal, draws, date, recording, array, notes=(), table=None):
     """Page 1: what was calibrated, the verdict and the headline numbers."""
     p = doc.page("Calibration report")
     d = cal.diagnostics or {}
@@ -120,7 +141,7 @@ def summary_page(doc, cal, draws, date, recording, array, notes=()):
     if cal.path:
         rows.append(["file", str(cal.path)])
     p.table(None, rows, [0.22, 0.78], align="ll", size=8)
-    word, why = verdict(cal)
+    word, why = verdict(cal, table)
     p.space(0.1)
     p.big(word, size=30, boxed=True)
     p.space(0.08)
@@ -335,7 +356,21 @@ def _diag_table(p, cal):
     p.table(["from calibration.json", "value"], rows, [0.4, 0.3], size=7.5)
 
 
-def convergence_pages(doc, cal, posterior, draws, rows_per_page=6, max_chains=8):
+def _table_rows(table, names, full=False):
+    """(R-hat, bulk ESS, tail ESS[, quantity, j, sensor]) per row of a convergence table."""
+    out = []
+    for q, v in table.items():
+        per = isinstance(v["rhat"], list)
+        if not np.any(np.isfinite(v["rhat"])) and not np.any(np.isfinite(v["ess_bulk"])):
+            continue  # constant for every sensor (a one-sensor array's misalignment)
+        for j, who in enumerate(names if per else ["(array)"]):
+            row = ((v["rhat"][j], v["ess_bulk"][j], v["ess_tail"][j]) if per
+                   else (v["rhat"], v["ess_bulk"], v["ess_tail"]))
+            out.append((*row, q, j, who) if full else row)
+    return out
+
+
+def convergence_pages(doc, cal, posterior, draws, rows_per_page=6, max_chains=8, table=None):
     """Page 5: R-hat and ESS per quantity and sensor, trace and rank plots."""
     p = doc.page("Convergence")
     if cal.method != "bayes":
@@ -346,7 +381,9 @@ def convergence_pages(doc, cal, posterior, draws, rows_per_page=6, max_chains=8)
         _diag_table(p, cal)
         doc.add(p)
         return
-    word, why = verdict(cal)
+    if posterior is not None and table is None:
+        table = convergence_table(posterior, cal.names)
+    word, why = verdict(cal, table)
     p.big(word, size=20)
     p.text(why, size=8.5)
     _diag_table(p, cal)
@@ -355,22 +392,14 @@ def convergence_pages(doc, cal, posterior, draws, rows_per_page=6, max_chains=8)
                "quantity and no trace plot.")
         doc.add(p)
         return
-    table = convergence_table(posterior, cal.names)
-    rows, flagged = [], 0
-    for q, v in table.items():
-        per = isinstance(v["rhat"], list)
-        if not np.any(np.isfinite(v["rhat"])) and not np.any(np.isfinite(v["ess_bulk"])):
-            continue  # constant for every sensor (a one-sensor array's misalignment)
-        for j, who in enumerate(cal.names if per else ["(array)"]):
-            rh, eb, et = ((v["rhat"][j], v["ess_bulk"][j], v["ess_tail"][j]) if per
-                          else (v["rhat"], v["ess_bulk"], v["ess_tail"]))
-            bad = (np.isfinite(rh) and rh > RHAT_MAX) or (np.isfinite(eb) and eb < ESS_MIN) or \
-                  (np.isfinite(et) and et < ESS_MIN)
-            flagged += bool(bad)
-            rows.append([LABELS.get(q, q) if j == 0 else "", who, fmt(rh, "{:.4f}"),
-                         fmt(eb, "{:.0f}"), fmt(et, "{:.0f}"), "CHECK" if bad else ""])
+    rows, n_flagged = [], 0
+    for rh, eb, et, q, j, who in _table_rows(table, cal.names, full=True):
+        bad = flagged(rh, eb, et)
+        n_flagged += bad
+        rows.append([LABELS.get(q, q) if j == 0 else "", who, fmt(rh, "{:.4f}"),
+                     fmt(eb, "{:.0f}"), fmt(et, "{:.0f}"), "CHECK" if bad else ""])
     p.text(f"Per quantity: worst R-hat and smallest ESS over its components; flagged 'CHECK' "
-           f"when R-hat > {RHAT_MAX} or an ESS < {ESS_MIN}. {flagged} row(s) flagged. '–': the "
+           f"when R-hat > {RHAT_MAX} or an ESS < {ESS_MIN}. {n_flagged} row(s) flagged. '–': the "
            "quantity is constant (the reference sensor has no misalignment).", size=8)
     p = doc.table(p, "Convergence", ["quantity", "sensor", "R-hat", "bulk ESS", "tail ESS", ""],
                   rows, [0.26, 0.14, 0.14, 0.14, 0.14, 0.12], align="llrrrl", size=7)
