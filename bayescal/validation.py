@@ -78,7 +78,13 @@ def before_calibration(recording, array):
     if g is None:
         return Units(rep, warns), recording
     rep["applied_factor"] = g
-    warns = [*warns, f"units: the readings are in arbitrary units for this array (a factor {g:.4g} from " f"nT): they were calibrated to the {'F_ref column' if src == 'F_ref' else 'site field'}" f" ({float(np.mean(F)):.5g} nT" + (f" +- {sd:.3g} nT" if sd else "") + "), so the correction matrices carry the factor " "(scale per count) and the offsets are in the recording's own unit; the calibrated " "field is only as good as that field"]
+    where = "F_ref column" if src == "F_ref" else "site field"
+    pm = f" +- {sd:.3g} nT" if sd else ""
+    warns = [*warns,
+             f"units: the readings are in arbitrary units for this array (a factor {g:.4g} from "
+             f"nT): they were calibrated to the {where} ({float(np.mean(F)):.5g} nT{pm}), so the "
+             "correction matrices carry the factor (scale per count) and the offsets are in the "
+             "recording's own unit; the calibrated field is only as good as that field"]
     fields = {k: np.asarray(v, float) * g for k, v in recording.fields.items()}
     return Units(rep, warns, g), replace(recording, fields=fields)
 
