@@ -415,3 +415,19 @@ def test_cli_hangup_exit_0_rows_kept(array, tmp_path):
     assert "hung up" in r.stderr and "250 samples" in r.stderr and "3 rejected" in r.stderr
     rec = read_recording(out, sensors=array.names)
     np.testing.assert_array_equal(values_of(rec, array), st.values[:250])
+
+
+def test_summary_counts_every_category_of_rejected_line():
+    """Five kinds of rejected line: the summary names all five, with their counts."""
+    from collections import Counter
+
+    from bayescal.acquire.session import AcquisitionResult
+
+    rej = Counter({"fields": 7, "number": 5, "t-order": 3, "t-lead": 2, "saturated": 1})
+    res = AcquisitionResult(samples=100, rejected=rej, duration_s=1.0, rate_hz=100.0,
+                            coverage=0.5, missing=[], stop="duration", message="duration",
+                            output="rec.csv", rejected_log="rec.csv.rejected.log", port="loop://")
+    s = res.summary()
+    assert "18 rejected lines" in s
+    for code, n in rej.items():
+        assert f"{n} {code}" in s

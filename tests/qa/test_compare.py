@@ -156,3 +156,26 @@ def test_cli_compare_bad_folders(outdirs, tmp_path, capsys):
     assert main(["compare", outdirs["good"], str(broken), "-o", pdf]) == 2
     err = capsys.readouterr().err
     assert "posterior" in err and len(err.strip().splitlines()) == 1
+
+
+def test_compare_refuses_builds_of_different_arrays(outdirs, tmp_path, capsys):
+    """A one-sensor build against a four-sensor one: exit 2, one line, no PDF."""
+    import dataclasses
+
+    from fabricate import write_outdir
+
+    cal = read_calibration(outdirs["good_ls"])
+    one = dataclasses.replace(cal, names=cal.names[:1], positions=cal.positions[:1],
+                              offsets=cal.offsets[:1], matrices=cal.matrices[:1],
+                              sensors={cal.names[0]: cal.sensors[cal.names[0]]},
+                              residuals={})
+    d = write_outdir(tmp_path / "one", one)
+    pdf = tmp_path / "c.pdf"
+    assert main(["compare", outdirs["good_ls"], d, "-o", str(pdf)]) == 2
+    err = capsys.readouterr().err
+    assert "not builds of the same array" in err and len(err.strip().splitlines()) == 1
+    assert not pdf.exists()
+    moved = dataclasses.replace(cal, positions=cal.positions * 2.0)
+    d2 = write_outdir(tmp_path / "moved", moved)
+    assert main(["compare", outdirs["good_ls"], d2, "-o", str(pdf)]) == 2
+    assert "sits at" in capsys.readouterr().err

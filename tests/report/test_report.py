@@ -100,7 +100,15 @@ def test_bayes_report(bayes_pdf, good):
     assert len(pages) >= 8
     text = "\n".join(pages)
     assert "CONVERGED" in pages[0] and "NOT CONVERGED" not in pages[0]
-    assert f"R-hat max {cal.diagnostics['rhat_max']:.4f}" in pages[0]
+    # page 1's R-hat is the worst over the sampled parameters and the convergence table
+    from bayescal.io.posterior import read_posterior
+    from bayescal.report.data import convergence_table, table_extremes
+
+    worst = max(cal.diagnostics["rhat_max"],
+                table_extremes(convergence_table(read_posterior(good.folder), cal.names))[0])
+    assert f"R-hat max {worst:.4f}" in pages[0]
+    assert f"R-hat max {worst:.4f}" in "\n".join(pages[1:])  # the convergence page says the same
+    assert "Model checks" in text and "no structure beyond noise" in text
     assert "not recorded in the calibration" not in pages[0]
     assert "total field from the array file's site value" in pages[0]
     for s in cal.names:
@@ -196,3 +204,41 @@ def test_report_three_sensors_no_tensor(tmp_path):
     assert len(pages) >= 6
     assert "No tensor" in "\n".join(pages)
     assert np.isfinite(cal.noise).all()
+
+
+def test_rhat_one_rounding_one_comparison():
+    """A value printed 1.0100 is never flagged, one printed 1.0101 always is."""
+    from bayescal.report.data import flagged, rhat_text
+
+    assert rhat_text(1.010049) == "1.0100" and not flagged(1.010049, 1000, 1000)
+    assert rhat_text(1.010051) == "1.0101" and flagged(1.010051, 1000, 1000)
+    assert flagged(1.0, 399, 1000) and not flagged(float("nan"), 1000, 1000)
+
+
+def test_verdict_agrees_with_the_table(good):
+    """CONVERGED with a flagged derived quantity says so on page 1 too."""
+    from bayescal.report.pages import verdict
+
+    cal = good.cal
+    table = {"scale": {"rhat": [1.0, 1.0101, 1.0, 1.0], "ess_bulk": [900] * 4,
+                       "ess_tail": [900] * 4}}
+    _word, why = verdict(cal, table)
+    assert "1.0101" in why and "1 derived quantity" in why
+
+
+def test_report_one_sensor_fits_it(tmp_path):
+    """A one-sensor array (the real recordings' case): no crash, no tensor page, no
+    misalignment rows, the model checks page."""
+    doc = {"name": "one", "reference": "s1", "sensor_type": "mems",
+           "field": {"total_nT": 50000.0, "sd_nT": 100.0},
+           "sensors": [{"name": "s1", "position_m": [0, 0, 0]}]}
+    one = array_from_dict(doc)
+    cal, rec = build(one, hardware(one, seed=4), n=800, seed=4)
+    path = write_report(tmp_path / "one.pdf", cal, None, rec, one)
+    _, pages = _text(path)
+    text = "\n".join(pages)
+    assert "No tensor: a single sensor" in text
+    assert "Gradient tensor over the recording" not in text
+    assert "misalignment (deg)" not in text
+    assert "Model checks" in text and "Held-out validation" in text
+    assert [f"page {k}" in p for k, p in enumerate(pages, 1)] == [True] * len(pages)
