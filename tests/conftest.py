@@ -5,12 +5,14 @@ Several engineers add fixtures here; append new ones, do not remove others.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-REAL = REPO.parent / "shared" / "data" / "real"
+# ../shared/data/real beside the repository; BAYESCAL_REAL_DATA points elsewhere (a worktree)
+REAL = Path(os.environ.get("BAYESCAL_REAL_DATA") or REPO.parent / "shared" / "data" / "real")
 
 
 @pytest.fixture
