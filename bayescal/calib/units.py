@@ -106,6 +106,13 @@ def field_sanity(uppers, F, field_sd, f_source, scale_sds, names, adequate=None,
                 f"the field allow); likely cause: {one['cause']}")
         rep["sensors"][s] = one
         gs.append(g)
+    if len(warns) > 1:  # one line for the array: the sensors' factors side by side
+        bad = [s for s in names if not rep["sensors"][s]["agrees"]]
+        facs = ", ".join(f"{s} {rep['sensors'][s]['factor']:.4g}" for s in bad)
+        causes = sorted({rep["sensors"][s]["cause"] for s in bad})
+        warns = [f"units: {len(bad)} sensors' field magnitudes disagree with the field "
+                 f"({float(F):.5g} nT) beyond their scale priors, by factors {facs}; likely "
+                 f"cause: {'; or '.join(causes)}"]
     gs = np.asarray(gs, float)
     arbitrary = bool(np.all(np.isfinite(gs)) and np.all((gs > ARBITRARY) | (gs < 1 / ARBITRARY))
                      and (adequate is None or all(adequate)))
