@@ -365,7 +365,8 @@ def check_warnings(checks):
                 f"This is not spikes (the spike test calls {sp['spike_epochs']} of "
                 f"{checks['epochs']} epochs spikes): the model leaves something out (nonlinearity, "
                 "temperature, timing, a field that is not uniform), and its uncertainties, "
-                "which assume white noise, are too narrow")
+                f"which assume white noise, are too narrow (by about {tc['sd_inflation']:.2g}x "
+                "from the correlation alone, more where the structure biases the fit)")
         elif tc.get("correlation_verdict") == "correlated":
             warns.append(
                 f"correlated: sensor {s}: the residual's lag-1 autocorrelation is "
