@@ -351,7 +351,8 @@ def _diag_table(p, cal):
     keys = [("method", "method"), ("converged", "converged"), ("rhat_max", "R-hat max"),
             ("ess_bulk_min", "bulk ESS min"), ("ess_tail_min", "tail ESS min"),
             ("draws", "draws"), ("seconds", "seconds")]
-    rows = [[lab, str(d[k]) if isinstance(d.get(k), str | bool) else fmt(d.get(k), "{:.4g}")]
+    rows = [[lab, str(d[k]) if isinstance(d.get(k), str | bool) else
+             fmt(d.get(k), "{:.4f}" if k == "rhat_max" else "{:.4g}")]  # R-hat: one rounding
             for k, lab in keys if k in d]
     p.table(["from calibration.json", "value"], rows, [0.4, 0.3], size=7.5)
 
@@ -361,7 +362,7 @@ def _table_rows(table, names, full=False):
     out = []
     for q, v in table.items():
         per = isinstance(v["rhat"], list)
-        if not np.any(np.isfinite(v["rhat"])) and not np.any(np.isfinite(v["ess_bulk"])):
+        if not np.any(np.isfinite(v["rhat"])):
             continue  # constant for every sensor (a one-sensor array's misalignment)
         for j, who in enumerate(names if per else ["(array)"]):
             row = ((v["rhat"][j], v["ess_bulk"][j], v["ess_tail"][j]) if per
