@@ -348,7 +348,8 @@ def residual_pages(doc, cal, recording, per_page=6):
 
 def _diag_table(p, cal):
     d = cal.diagnostics or {}
-    keys = [("method", "method"), ("converged", "converged"), ("rhat_max", "R-hat max"),
+    keys = [("method", "method"), ("converged", "converged"),
+            ("rhat_max", "R-hat max (sampled parameters)"),
             ("ess_bulk_min", "bulk ESS min"), ("ess_tail_min", "tail ESS min"),
             ("draws", "draws"), ("seconds", "seconds")]
     rows = [[lab, str(d[k]) if isinstance(d.get(k), str | bool) else
