@@ -431,3 +431,22 @@ def test_shipped_real_excerpt_static(repo_root):
     sd = static_noise(rec, arr.names)
     assert sd.shape == (1, 3)
     assert np.all((sd > 90) & (sd < 250))
+
+
+def test_robust_weights_family_wise_on_clean_epochs():
+    """Clean epochs keep weight 1 however many there are (threshold at family-wise 1 %);
+    a real spike is still down-weighted."""
+    from scipy import stats
+
+    from bayescal.bayes.engine import robust_weights
+
+    rng = np.random.default_rng(0)
+    hit = 0
+    for _ in range(100):
+        e2 = stats.chi2.rvs(12, size=3000, random_state=rng)
+        hit += int(np.any(robust_weights(e2, 12) < 1.0))
+    assert hit <= 5  # binomial(100, 0.01): P(> 5) ~ 6e-4; at p = 1e-4 it was ~26 of 100
+    e2 = stats.chi2.rvs(12, size=3000, random_state=rng)
+    e2[7] = 400.0
+    w = robust_weights(e2, 12)
+    assert w[7] < 0.1 and np.sum(w < 1.0) == 1
