@@ -78,8 +78,13 @@ def model_check_page(doc, cal):
                                       "p", "verdict"], rows,
                   [0.1, 0.25, 0.22, 0.15, 0.12, 0.16], align="llrrrl", size=7.5)
     sp = mc["spikes"]
+    corr = [s for s, c in mc["sensors"].items()
+            if c["time"].get("correlation_verdict") == "correlated"]
     verdict = "MISFIT: the residual is structured beyond noise" if mc["misfit"] else \
         "no structure beyond noise"
+    if corr:
+        verdict += (f"; CORRELATED in time ({', '.join(corr)}): the intervals, which assume "
+                    "white noise, are too narrow")
     p.text(f"Verdict: {verdict}. Spike test: {sp['spike_epochs']} of {mc['epochs']} epochs "
            f"beyond {sp['threshold_z']:.2f} robust sds (family-wise {100 * sp['family_alpha']:.0f}"
            " % over every epoch and sensor)"
@@ -103,11 +108,11 @@ def model_check_page(doc, cal):
            "above 3 is rare), blank cells hold no epoch. A pattern of large values is a misfit "
            "over direction: nonlinearity, soft iron the model lacks, or a field that is not "
            "uniform.", size=7.5)
-    p = _holdout_block(doc, doc.ensure(p, 1.6, "Model checks"), d.get("holdout"))
+    p = _holdout_block(doc, doc.ensure(p, 1.6, "Model checks"), d.get("holdout"), mc)
     doc.add(p)
 
 
-def _holdout_block(doc, p, h):
+def _holdout_block(doc, p, h, mc=None):
     """The held-out validation: text and table; returns the page it ends on."""
     p.space(0.08)
     p.heading("Held-out validation", size=11)
@@ -120,10 +125,14 @@ def _holdout_block(doc, p, h):
            f"calibration of the even blocks ({h['train_epochs']} epochs) predicts the odd ones "
            f"({h['test_epochs']}). The {lv:.0f} % predictive band of |B| combines the training "
            f"residual's sd with the calibration's uncertainty ({h['uncertainty']}); "
-           f"{lv - 5:.0f}-{lv + 5:.0f} % of held-out epochs inside it is honest.", size=8)
-    rows = [[s, _f(v["in_sample_rms_nT"]), _f(v["held_out_rms_nT"]), _f(v["ratio"], "{:.2f}"),
+           f"{lv - 5:.0f}-{lv + 5:.0f} % of held-out epochs inside it is honest. 'calibration': "
+           "the calibration's own residual over every epoch (in sample).", size=8)
+    full = (mc or {}).get("sensors", {})
+    rows = [[s, _f(full.get(s, {}).get("residual_rms_nT")), _f(v["in_sample_rms_nT"]),
+             _f(v["held_out_rms_nT"]), _f(v["ratio"], "{:.2f}"),
              _f(100 * v["band_coverage"], "{:.1f} %"), _f(v["band_halfwidth_nT"]), v["verdict"]]
             for s, v in h["sensors"].items()]
-    return doc.table(p, "Model checks", ["sensor", "in sample (nT)", "held out (nT)", "ratio",
-                                  f"inside {lv:.0f} % band", "half-width (nT)", "verdict"],
-              rows, [0.1, 0.15, 0.15, 0.1, 0.17, 0.15, 0.18], size=7.5)
+    return doc.table(p, "Model checks", ["sensor", "calibration (nT)", "train (nT)",
+                                         "held out (nT)", "ratio", f"in {lv:.0f} % band",
+                                         "half-width (nT)", "verdict"],
+                     rows, [0.08, 0.15, 0.12, 0.13, 0.08, 0.14, 0.15, 0.15], size=7.5)
