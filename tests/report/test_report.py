@@ -226,19 +226,20 @@ def test_verdict_agrees_with_the_table(good):
     assert "1.0101" in why and "1 derived quantity" in why
 
 
-def test_report_one_sensor_fits_it(tmp_path):
-    """A one-sensor array (the real recordings' case): no crash, no tensor page, no
-    misalignment rows, the model checks page."""
-    doc = {"name": "one", "reference": "s1", "sensor_type": "mems",
+@pytest.mark.parametrize("n", [1, 2])
+def test_report_one_sensor_fits_it(tmp_path, n):
+    """One- and two-sensor arrays (the real recordings' case): no crash, no tensor page,
+    misalignment rows only for a sensor that has one, the model checks page."""
+    doc = {"name": "small", "reference": "s1", "sensor_type": "mems",
            "field": {"total_nT": 50000.0, "sd_nT": 100.0},
-           "sensors": [{"name": "s1", "position_m": [0, 0, 0]}]}
+           "sensors": [{"name": f"s{k + 1}", "position_m": [0.1 * k, 0, 0]} for k in range(n)]}
     one = array_from_dict(doc)
     cal, rec = build(one, hardware(one, seed=4), n=800, seed=4)
     path = write_report(tmp_path / "one.pdf", cal, None, rec, one)
     _, pages = _text(path)
     text = "\n".join(pages)
-    assert "No tensor: a single sensor" in text
+    assert ("No tensor: a single sensor" if n == 1 else "No tensor: an array of 2") in text
     assert "Gradient tensor over the recording" not in text
-    assert "misalignment (deg)" not in text
+    assert text.count("misalignment (deg)") == n - 1
     assert "Model checks" in text and "Held-out validation" in text
     assert [f"page {k}" in p for k, p in enumerate(pages, 1)] == [True] * len(pages)
