@@ -191,8 +191,10 @@ def _after(cal, posterior, recording, array, units, holdout, seed):
     keep, spike_line = _spike_words(cal, checks)
     warns = keep + list(units.warnings) + check_warnings(checks) + spike_line
     if holdout and recording.n >= MIN_EPOCHS:
+        cov = cal.diagnostics.get("coverage") or {}
+        determined = all(bool(cov.get(s, {}).get("adequate", True)) for s in names)
         h = run_holdout(x, F, array.ref_index, names, draws=_posterior_draws(posterior, names),
-                    seed=seed)
+                        seed=seed, determined=determined)
         cal.diagnostics["holdout"] = h
         warns += holdout_warnings(h)
     elif holdout:

@@ -38,7 +38,7 @@ def block_split(n, n_blocks=N_BLOCKS):
 
 
 def holdout(x, F, ref_index, names, level=0.9, draws=None, n_blocks=N_BLOCKS, max_draws=100,
-            max_epochs=3000, seed=0):
+            max_epochs=3000, seed=0, determined=True):
     """Held-out residual and predictive-band coverage of the total field.
 
     Parameters
@@ -59,6 +59,11 @@ def holdout(x, F, ref_index, names, level=0.9, draws=None, n_blocks=N_BLOCKS, ma
     n_blocks, max_draws, max_epochs, seed :
         Blocks; the draws and held-out epochs used for the calibration's
         uncertainty (a fixed, seeded subsample, so the cost is bounded).
+    determined : bool
+        False when the attitudes do not determine a least-squares calibration
+        (poor coverage): the result says so, as its numbers are then those of
+        an ill-posed fit (a planar turn is fitted, and predicted in its own
+        plane, far better than the calibration knows the sensor).
 
     Returns
     -------
@@ -108,7 +113,7 @@ def holdout(x, F, ref_index, names, level=0.9, draws=None, n_blocks=N_BLOCKS, ma
     out = {"blocks": int(n_blocks), "train_epochs": int(train.sum()),
            "test_epochs": int(test.sum()), "level": level,
            "uncertainty": "noise + calibration draws" if draws is not None else "noise only",
-           "sensors": {}}
+           "determined": bool(determined), "sensors": {}}
     for i, s in enumerate(names):
         cov = float(inside[:, i].mean())
         rin = float(np.sqrt(np.mean(r_tr[:, i] ** 2)))
@@ -136,5 +141,8 @@ def holdout_warnings(h):
                 f"blocks), the {h['test_epochs']} held-out ones have a residual of "
                 f"{v['held_out_rms_nT']:.3g} nT (in sample {v['in_sample_rms_nT']:.3g} nT) and "
                 f"{100 * v['band_coverage']:.1f} % of them lie inside the {lv:.0f} % predictive "
-                f"band of |B| ({v['verdict']}; {lv - 5:.0f}-{lv + 5:.0f} % when honest)")
+                f"band of |B| ({v['verdict']}; {lv - 5:.0f}-{lv + 5:.0f} % when honest)"
+                + ("" if h.get("determined", True) else
+                   "; the attitudes do not determine the least-squares fit of half the "
+                   "recording, so these are the numbers of an ill-posed fit"))
     return warns

@@ -126,7 +126,11 @@ def _holdout_block(doc, p, h, mc=None):
            f"({h['test_epochs']}). The {lv:.0f} % predictive band of |B| combines the training "
            f"residual's sd with the calibration's uncertainty ({h['uncertainty']}); "
            f"{lv - 5:.0f}-{lv + 5:.0f} % of held-out epochs inside it is honest. 'calibration': "
-           "the calibration's own residual over every epoch (in sample).", size=8)
+           "the calibration's own residual over every epoch (in sample)."
+           + ("" if h.get("determined", True) else
+              " The attitudes do not determine a least-squares calibration of half the "
+              "recording (see the coverage page): these are the numbers of an ill-posed fit."),
+           size=8)
     full = (mc or {}).get("sensors", {})
     rows = [[s, _f(full.get(s, {}).get("residual_rms_nT")), _f(v["in_sample_rms_nT"]),
              _f(v["held_out_rms_nT"]), _f(v["ratio"], "{:.2f}"),
