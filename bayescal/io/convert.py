@@ -90,13 +90,7 @@ PRESETS = {
     "qmc5883l": {
         "about": "QST QMC5883L (tomisuarez2/MagnetometerCalibration): 'Fs,50.00' preamble, "
                  "mx,my,mz raw counts at 12000 LSB/gauss, no time column",
-        # 12000 LSB/G is the +-2 G range, as the source says. Checked against the data
-        # (issue 10): the first 60 s at rest show 24-42 counts of noise, 2.0-3.5 mG at 12000
-        # (the datasheet's 2 mG) but 8-14 mG at the 8 G range's 3000; the ellipsoid's mean
-        # radius is 1100 counts: 9 uT at 12000, 36 uT at 3000, against 23 uT of IGRF at the
-        # authors' Mendoza, neither. With axes 2x apart and offsets of 5x the field, the
-        # board sat in a distorting environment: the units check says so and calibrates to
-        # the site field (bayescal.calib.units).
+        # 12000 LSB/G (+-2 G), kept: the data's noise at rest fits it, not 8 G (issue 10)
         "columns": ("mx", "my", "mz"), "unit": "counts", "counts_per_gauss": 12000.0,
         "sensor_type": "mems", "saturation": 32767.0,  # the 16-bit register's limit
     },
