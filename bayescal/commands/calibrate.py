@@ -38,8 +38,8 @@ def add_arguments(p):
                    help="the site's total field, replacing the array file's [field] "
                         "(nT; default: the array file's)")
     p.add_argument("--field-sd-nT", type=float, metavar="S",
-                   help="the sd of the site's total field (nT; default: the array file's sd_nT, 20 "
-                        "when it has none)")
+                   help="the sd of the site's total field (nT; default: 100 with --field-nT or "
+                        "--igrf, else the array file's sd_nT)")
     p.add_argument("--igrf", metavar="LAT,LON,ALT_M,DATE",
                    help="the site's total field from the IGRF at latitude and longitude, altitude "
                         "and date, replacing the array file's [field] (deg, deg, m, YYYY-MM-DD; "
@@ -53,6 +53,9 @@ def add_arguments(p):
                         "independently of the fit (detrended, per axis), compared with the "
                         "noise the calibration leaves, a 'misfit' warning when clearly larger "
                         "(default: none)")
+
+
+GIVEN_FIELD_SD_NT = 100.0  #: sd of a field given on the command line (IGRF and local anomaly)
 
 
 def site_field(array, field_nT=None, field_sd_nT=None, igrf=None):
@@ -71,7 +74,9 @@ def site_field(array, field_nT=None, field_sd_nT=None, igrf=None):
 
     if field_nT is not None and igrf is not None:
         raise InputError("give --field-nT or --igrf, not both")
-    sd = array.field.sd_nT if field_sd_nT is None else field_sd_nT
+    given_field = field_nT is not None or igrf is not None
+    sd = (GIVEN_FIELD_SD_NT if given_field else array.field.sd_nT) if field_sd_nT is None \
+        else field_sd_nT
     if not (math.isfinite(sd) and sd > 0):
         raise InputError(f"--field-sd-nT must be a number > 0, got {sd:g}")
     fs = dataclasses.replace(array.field, sd_nT=float(sd))
