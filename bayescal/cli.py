@@ -31,6 +31,7 @@ VERBS = {
     "acquire": "record from a device over a serial port",
     "export": "export a calibration to ArduPilot, PX4, magcal, MotionCal, C, ROS or JSON",
     "demo": "simulate, calibrate and report, in one go",
+    "report": "(re)write the report of a calibration folder",
 }
 
 

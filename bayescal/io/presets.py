@@ -28,6 +28,7 @@ PRESETS = {
     "qmc5883l": {
         "about": "QST QMC5883L (tomisuarez2/MagnetometerCalibration): 'Fs,50.00' preamble, "
                  "mx,my,mz raw counts at 12000 LSB/gauss, no time column",
+        # 12000 LSB/G (+-2 G), kept: the data's noise at rest fits it, not 8 G (issue 10)
         "columns": ("mx", "my", "mz"), "unit": "counts", "counts_per_gauss": 12000.0,
         "sensor_type": "mems", "saturation": 32767.0,  # the 16-bit register's limit
     },
