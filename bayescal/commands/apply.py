@@ -1,71 +1,132 @@
-"""``bayescal apply``: calibrated fields and the gradient tensor with credible bands."""
+"""``bayescal apply``: calibrated fields, |B| and the gradient tensor with credible bands.
+
+The survey is read and written in blocks (bounded memory whatever its
+length); see :mod:`bayescal.survey` for the columns written. With
+``--scheduler ADDRESS`` (or ``--workers N`` for a local cluster) the blocks are
+processed on Dask workers.
+"""
 
 from __future__ import annotations
 
+import hashlib
 import os
 import sys
 
 from bayescal.errors import InputError
-from bayescal.io.calibfile import read_calibration
-from bayescal.io.recording import Recording, read_recording, write_recording
 
 
 def add_arguments(p):
     """Add the verb's options."""
     p.add_argument("calibration", help="calibration.json (posterior.nc beside it is used)")
-    p.add_argument("recording", help="recording CSV to correct")
-    p.add_argument("-o", "--output", required=True, help="corrected CSV to write")
-    p.add_argument("--level", type=float, default=90.0, help="credible level in percent (90)")
-    p.add_argument("--draws", type=int, default=400, help="posterior draws used (400)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("recording", help="recording to correct: CSV, or Parquet (*.parquet, needs "
+                                     "pyarrow) with the same column names")
+    p.add_argument("-o", "--output", required=True,
+                   help="corrected recording to write: CSV, or Parquet when it ends .parquet")
+    p.add_argument("--level", type=float, default=90.0,
+                   help="credible level of the bands in percent (default 90)")
+    p.add_argument("--draws", type=int, default=None,
+                   help="posterior draws used for the bands (default: all; the cost per epoch "
+                        "does not depend on it)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the draw subsample and of the band check (default 0)")
     p.add_argument("--skip-bad", action="store_true", help="skip bad rows (reported)")
+    p.add_argument("--block-epochs", type=int, default=20_000,
+                   help="epochs per block read, computed and written at once (default 20000)")
+    p.add_argument("--no-field-bands", action="store_true",
+                   help="do not write the bands of each calibrated field component "
+                        "(|B| and tensor bands are still written)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="Dask scheduler (tcp://host:port): blocks are processed on its workers")
+    p.add_argument("--workers", type=int, default=0,
+                   help="start a local Dask cluster of this many workers (default 0: none)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+def _sha(path):
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for b in iter(lambda: fh.read(1 << 20), b""):
+            h.update(b)
+    return h.hexdigest()[:16]
 
 
 def run(args):
     """Run the verb."""
-    from bayescal.calib.propagate import propagate
-    from bayescal.calib.tensor import tensor_operator_or_none
+    from bayescal.io.calibfile import read_calibration
     from bayescal.io.draws import draws_from_posterior
     from bayescal.io.posterior import read_posterior
+    from bayescal.io.progress import Progress
+    from bayescal.io.stream import SurveyReader
+    from bayescal.survey import apply_survey, make_plan
 
     if not 0 < args.level < 100:
         raise InputError(f"--level must be between 0 and 100, got {args.level:g}")
-    if args.draws < 2:
+    if args.draws is not None and args.draws < 2:
         raise InputError("--draws must be >= 2")
+    if args.block_epochs < 1:
+        raise InputError("--block-epochs must be >= 1")
     cal = read_calibration(args.calibration)
     if os.path.abspath(args.output) == os.path.abspath(args.recording):
         raise InputError("refusing to overwrite the input recording", args.output)
-    rec = read_recording(args.recording, sensors=cal.names, skip_bad=args.skip_bad)
-    x = rec.stacked(cal.names)
-    meta = dict(rec.metadata)
-    meta.update({"calibrated-with": os.path.abspath(cal.path or args.calibration),
-                 "calibration-method": cal.method})
+    reader = SurveyReader(args.recording, sensors=cal.names, block_rows=args.block_epochs)
+    cal_file = cal.path or args.calibration
+    posterior = read_posterior(cal_file)
+    draws = None if posterior is None else draws_from_posterior(posterior, cal.names)
+    out_kind = "parquet" if args.output.lower().endswith((".parquet", ".pq")) else "csv"
+    plan, first, blocks = make_plan(cal, draws, reader, level=args.level, n_draws=args.draws,
+                                    seed=args.seed, field_bands=not args.no_field_bands,
+                                    out_kind=out_kind, skip_bad=args.skip_bad)
+    m = plan.model
+    meta = dict(reader.metadata)
+    meta.update({"calibrated-with": os.path.basename(cal_file),
+                 "calibration-sha256": _sha(cal_file) if os.path.isfile(cal_file) else "",
+                 "calibration-method": cal.method,
+                 "source-recording": os.path.basename(args.recording)})
     if not cal.converged:
         print("warning: this calibration did NOT converge; its bands are not reliable",
               file=sys.stderr)
         meta["calibration-converged"] = "false"
-    extra = dict(rec.extra)
-    op, why = tensor_operator_or_none(cal.positions)
-    has_tensor = op is not None
-    if not has_tensor:
-        print(f"note: no tensor columns: {why}", file=sys.stderr)
-    fields = cal.correct(x)
-    if has_tensor:
-        posterior = read_posterior(cal.path or args.calibration)
-        draws = None if posterior is None else draws_from_posterior(posterior, cal.names)
-        bands = propagate(cal, x, draws, level=args.level, n_draws=args.draws, seed=args.seed)
-        fields = bands.fields
-        extra.update(bands.columns())
-        meta["tensor-method"] = bands.method
-        meta["band-level"] = f"{args.level:g}"
-        meta["bands"] = ("calibration draws and noise" if bands.draws else
-                         "noise only (no posterior draws)")
-        meta["band-columns"] = ("G_*_lo/_hi: credible band (calibration + noise); "
-                                "G_*_cal_sd: calibration part; G_*_noise_sd: noise part")
-    out = Recording(t=rec.t, fields={s: fields[:, i] for i, s in enumerate(cal.names)},
-                    f_ref=rec.f_ref, metadata=meta, extra=extra)
-    write_recording(out, args.output)
-    if rec.skipped:
-        print(f"skipped {len(rec.skipped)} bad rows: {rec.skip_summary()}", file=sys.stderr)
-    print(f"wrote {args.output} ({rec.n} epochs)", file=sys.stderr)
+    if m.W is None:
+        from bayescal.calib.tensor import tensor_operator_or_none
+
+        print(f"note: no tensor columns: {tensor_operator_or_none(cal.positions)[1]}",
+              file=sys.stderr)
+    else:
+        meta["tensor-method"] = m.method
+    meta["band-level"] = f"{args.level:g}"
+    meta["bands"] = (f"calibration ({m.draws} posterior draws) and noise" if m.draws else
+                     "noise only (no posterior draws)")
+    meta["band-columns"] = ("<col>_raw: the reading as recorded; <s>_<axis>_lo/_hi, <s>_F "
+                            "(|B|), <s>_F_lo/_hi, G_*_lo/_hi: credible band (calibration + "
+                            "noise); G_*_cal_sd: calibration part; G_*_noise_sd: noise part")
+    meta["precision"] = (f"fields and bands {plan.field_decimals} decimals (nT), tensor "
+                         f"{plan.tensor_decimals} decimals (nT/m)")
+    client = cluster = None
+    try:
+        if args.scheduler or args.workers:
+            from bayescal.fleet.cluster import get_client
+
+            client, cluster = get_client(args.scheduler, args.workers or 2)
+        prog = Progress("apply", total=reader.size, unit="bytes", enabled=not args.quiet)
+        summary = apply_survey(plan, first, blocks, args.output, meta, client=client,
+                               progress=prog)
+        prog.close()
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    if summary.skipped:
+        from bayescal.io.recording import skip_summary
+
+        print(skip_summary(summary.skipped, args.recording), file=sys.stderr)
+    if m.draws:
+        print(f"band check: Gaussian bands within {summary.band_check_worst:.1f} Monte Carlo "
+              f"standard errors of the draw-by-draw ones at {summary.band_check_epochs} "
+              "epochs", file=sys.stderr)
+        if summary.band_check_worst > 5:
+            print("warning: the bands are not Gaussian enough: their edges differ from the "
+                  "draw-by-draw ones by more than 5 Monte Carlo standard errors",
+                  file=sys.stderr)
+    print(f"wrote {args.output} ({summary.epochs} epochs)", file=sys.stderr)
     return 0

@@ -1,0 +1,1 @@
+"""A fleet of builds: batch calibration on Dask, the archive, fleet summaries and history."""

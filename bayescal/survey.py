@@ -1,0 +1,305 @@
+"""Streaming application of a calibration to a survey of any length.
+
+:func:`apply_survey` reads the survey in blocks (:mod:`bayescal.io.stream`),
+and per block computes the point-calibrated fields, their bands, |B| and its
+band and, when the geometry allows, the gradient tensor with its band
+(:mod:`bayescal.calib.bands`: the draws' moments are computed once, so a block
+costs the same for 100 or 10,000 draws), formats the rows and writes them in
+order. Memory is bounded by a few blocks whatever the survey's length.
+
+With a Dask ``client``, blocks are parsed, computed and formatted on its
+workers (the band model is scattered once) while this process reads and
+writes; the output is the same as without one.
+
+Output columns (CSV or Parquet): ``t``; every sensor's calibrated reading
+under the contract's names (``s1_x``...); ``F_ref`` and the input's other
+columns unchanged; the raw readings as ``s1_x_raw``...; the band of each
+calibrated component ``s1_x_lo``, ``s1_x_hi``...; the magnitude ``s1_F`` with
+``s1_F_lo``, ``s1_F_hi``; the tensor ``G_xx`` ... with ``_lo``, ``_hi``,
+``_cal_sd`` (calibration part) and ``_noise_sd`` (noise part). Calibrated
+values and bands are rounded to the data's precision (the decimals of the
+sensor columns; the tensor to that over the largest operator weight).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bayescal.calib.bands import band_model, check_band
+from bayescal.calib.tensor import TENSOR_COLUMNS, tensor_operator_or_none
+from bayescal.errors import InputError
+from bayescal.io.stream import (
+    ChunkWriter,
+    check_min_rows,
+    exact_decimals,
+    format_block,
+    parse_block,
+    precision_decimals,
+)
+
+__all__ = ["ApplyPlan", "ApplySummary", "apply_survey", "output_columns", "process_block"]
+
+_AXES = ("x", "y", "z")
+
+
+@dataclass
+class ApplyPlan:
+    """Everything a worker needs to turn a :class:`~bayescal.io.stream.Block` into rows."""
+
+    model: object
+    header: list
+    sensors: list
+    path: str
+    skip_bad: bool
+    saturation: float | None
+    columns: list
+    extra: list
+    has_f_ref: bool
+    field_decimals: int
+    tensor_decimals: int
+    field_bands: bool = True
+    kind: str = "csv"
+    check: object = None          # Draws for the per-block band check, or None
+    check_epochs: int = 3
+    n_draws: int | None = None
+    seed: int = 0
+
+
+@dataclass
+class BlockResult:
+    """One block's output: the rows (text or columns), counts and the band check."""
+
+    index: int
+    payload: object
+    n: int
+    skipped: list
+    worst: float
+    nbytes: int = 0
+
+
+@dataclass
+class ApplySummary:
+    """What :func:`apply_survey` did.
+
+    Attributes
+    ----------
+    epochs : int
+        Rows written.
+    skipped : list of (int, str)
+    blocks : int
+    band_check_worst : float
+        Largest difference between a Gaussian band edge and the draw-by-draw
+        one at the checked epochs, in Monte Carlo standard errors.
+    band_check_epochs : int
+    columns : list of str
+    tensor : bool
+    """
+
+    epochs: int = 0
+    skipped: list = field(default_factory=list)
+    blocks: int = 0
+    band_check_worst: float = 0.0
+    band_check_epochs: int = 0
+    columns: list = field(default_factory=list)
+    tensor: bool = False
+
+
+def output_columns(sensors, extra, has_f_ref, tensor, field_bands=True, cal_sd=True):
+    """The output's column names, in order."""
+    cols = ["t"] + [f"{s}_{a}" for s in sensors for a in _AXES]
+    if has_f_ref:
+        cols.append("F_ref")
+    cols += list(extra)
+    cols += [f"{s}_{a}_raw" for s in sensors for a in _AXES]
+    if field_bands:
+        cols += [f"{s}_{a}_{e}" for s in sensors for a in _AXES for e in ("lo", "hi")]
+    cols += [f"{s}_F{e}" for s in sensors for e in ("", "_lo", "_hi")]
+    if tensor:
+        for c in TENSOR_COLUMNS:
+            cols += [c, f"{c}_lo", f"{c}_hi"] + ([f"{c}_cal_sd"] if cal_sd else []) \
+                + [f"{c}_noise_sd"]
+    return cols
+
+
+def process_block(block, plan):
+    """Parse, calibrate, band and format one block (runs on a worker or here).
+
+    Returns
+    -------
+    BlockResult
+    """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1):          # small matrix products: BLAS threads only contend
+        return _process_block(block, plan)
+
+
+def _process_block(block, plan):
+    ch = parse_block(block, plan.header, plan.sensors, plan.path, plan.skip_bad,
+                     plan.saturation)
+    n = ch.n
+    if n == 0:
+        return BlockResult(block.index, b"" if plan.kind == "csv" else None, 0, ch.skipped, 0.0,
+                           block.nbytes)
+    x = ch.readings(plan.sensors)
+    m = plan.model
+    ev = m.evaluate(x, tensor=m.W is not None)
+    worst = 0.0
+    if plan.check is not None and m.draws:
+        k = np.unique(np.linspace(0, n - 1, min(plan.check_epochs, n)).astype(int))
+        worst = check_band(m, plan.check, x[k], plan.n_draws, plan.seed).worst
+    cols, dec = [ch.data["t"]], [exact_decimals(ch.data["t"])]
+    fd, gd = plan.field_decimals, plan.tensor_decimals
+    for i in range(len(plan.sensors)):
+        for a in range(3):
+            cols.append(ev["fields"][:, i, a])
+            dec.append(fd)
+    passthrough = (["F_ref"] if plan.has_f_ref else []) + list(plan.extra)
+    passthrough += [f"{s}_{a}" for s in plan.sensors for a in _AXES]
+    for c in passthrough:
+        cols.append(ch.data[c])
+        dec.append(exact_decimals(ch.data[c]))
+    if plan.field_bands:
+        for i in range(len(plan.sensors)):
+            for a in range(3):
+                cols += [ev["field_lo"][:, i, a], ev["field_hi"][:, i, a]]
+                dec += [fd, fd]
+    for i in range(len(plan.sensors)):
+        cols += [ev["F"][:, i], ev["F_lo"][:, i], ev["F_hi"][:, i]]
+        dec += [fd, fd, fd]
+    if m.W is not None:
+        sdd = min(gd + 1, 6)
+        for j in range(6):
+            cols += [ev["G"][:, j], ev["G_lo"][:, j], ev["G_hi"][:, j]]
+            dec += [gd, gd, gd]
+            if ev["G_cal_sd"] is not None:
+                cols.append(ev["G_cal_sd"][:, j])
+                dec.append(sdd)
+            cols.append(np.full(n, m.noise_sd_G[j]))
+            dec.append(sdd)
+    if plan.kind == "csv":
+        payload = format_block(cols, dec)
+    else:
+        payload = [c if d is None else np.round(c, d) for c, d in zip(cols, dec, strict=True)]
+    return BlockResult(block.index, payload, n, ch.skipped, worst, block.nbytes)
+
+
+def _tensor_decimals(field_decimals, W):
+    if W is None:
+        return field_decimals
+    quantum = 10.0 ** -field_decimals * float(np.abs(W).max())
+    return int(min(max(math.ceil(-math.log10(quantum)), 0), 6))
+
+
+def make_plan(cal, draws, reader, level=90.0, n_draws=None, seed=0, field_bands=True,
+              out_kind="csv", skip_bad=False, check_epochs=3):
+    """The :class:`ApplyPlan` of a calibration and an opened survey.
+
+    The data's precision is read from the sensor columns of the first block.
+
+    Returns
+    -------
+    plan : ApplyPlan
+    first : Block or None
+        The first block (already read; pass it to :func:`apply_survey`).
+    blocks : iterator
+        The rest of the blocks.
+    """
+    op, _ = tensor_operator_or_none(cal.positions)
+    model = band_model(cal, draws, n_draws=n_draws, seed=seed, level=level, operator=op)
+    blocks = reader.blocks()
+    first = next(blocks, None)
+    fd = 1
+    if first is not None:
+        ch = parse_block(first, reader.header, reader.sensors, reader.path, True,
+                         reader.saturation)
+        if ch.n:
+            fd = max(precision_decimals(ch.data[f"{s}_{a}"]) for s in reader.sensors
+                     for a in _AXES)
+    has_f = "F_ref" in reader.header
+    cols = output_columns(reader.sensors, reader.extra, has_f, op is not None, field_bands,
+                          cal_sd=bool(model.draws))
+    clash = [c for c in reader.extra if cols.count(c) > 1]
+    if clash:
+        raise InputError(f"the recording already has a column {clash[0]!r} that apply writes "
+                         "(is it already calibrated?)", reader.path)
+    plan = ApplyPlan(model=model, header=reader.header, sensors=reader.sensors,
+                     path=reader.path, skip_bad=skip_bad, saturation=reader.saturation,
+                     columns=cols, extra=reader.extra, has_f_ref=has_f, field_decimals=fd,
+                     tensor_decimals=_tensor_decimals(fd, model.W), field_bands=field_bands,
+                     kind=out_kind, check=draws if model.draws else None,
+                     check_epochs=check_epochs, n_draws=n_draws, seed=seed)
+    return plan, first, blocks
+
+
+def apply_survey(plan, first, blocks, out_path, metadata, client=None, progress=None,
+                 in_flight=None):
+    """Write the calibrated survey block by block.
+
+    Parameters
+    ----------
+    plan, first, blocks : from :func:`make_plan`.
+    out_path : str
+        ``*.parquet`` or CSV; written to ``out_path.tmp`` and renamed when complete.
+    metadata : dict of str to str
+    client : dask.distributed.Client or None
+        Blocks are processed on its workers when given.
+    progress : Progress or None
+        Stepped once per block with its size in bytes.
+    in_flight : int or None
+        Blocks submitted ahead (default twice the workers, at least 2).
+
+    Returns
+    -------
+    ApplySummary
+    """
+    summary = ApplySummary(columns=list(plan.columns), tensor=plan.model.W is not None)
+
+    def take(res):
+        summary.epochs += res.n
+        summary.blocks += 1
+        summary.skipped += res.skipped
+        if res.worst > summary.band_check_worst:
+            summary.band_check_worst = res.worst
+        if plan.check is not None:
+            summary.band_check_epochs += min(plan.check_epochs, res.n)
+        if res.n:
+            w.write(res.payload)
+        if progress is not None:
+            progress.step(res.nbytes, note=f"block {res.index + 1}, {summary.epochs:,} epochs")
+
+    def all_blocks():
+        if first is not None:
+            yield first
+        yield from blocks
+
+    with ChunkWriter(out_path, metadata, plan.columns) as w:
+        if client is None:
+            for b in all_blocks():
+                take(process_block(b, plan))
+        else:
+            _run_on_client(client, plan, all_blocks(), take, in_flight)
+        check_min_rows(summary.epochs, plan.path, len(summary.skipped))
+    summary.skipped.sort()
+    return summary
+
+
+def _run_on_client(client, plan, blocks, take, in_flight=None):
+    """Submit blocks to a Dask client, keep a few in flight, take results in order."""
+    if in_flight is None:
+        try:
+            nw = len(client.scheduler_info().get("workers", {})) or 1
+        except Exception:  # a client that cannot tell
+            nw = 1
+        in_flight = max(2, 2 * nw)
+    [plan_f] = client.scatter([plan], broadcast=True)
+    pending = []
+    for b in blocks:
+        pending.append(client.submit(process_block, b, plan_f, pure=False))
+        while len(pending) >= in_flight:
+            take(pending.pop(0).result())
+    while pending:
+        take(pending.pop(0).result())
