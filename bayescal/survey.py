@@ -66,6 +66,7 @@ class ApplyPlan:
     check_epochs: int = 3
     n_draws: int | None = None
     seed: int = 0
+    kept_decimals: dict = field(default_factory=dict)   # of the columns kept as read
 
 
 @dataclass
@@ -151,7 +152,12 @@ def _process_block(block, plan):
     if plan.check is not None and m.draws:
         k = np.unique(np.linspace(0, n - 1, min(plan.check_epochs, n)).astype(int))
         worst = check_band(m, plan.check, x[k], plan.n_draws, plan.seed).worst
-    cols, dec = [ch.data["t"]], [exact_decimals(ch.data["t"])]
+    def exact(c):
+        """The decimals of a column kept as read: the first block's, or more when needed."""
+        d, d0 = exact_decimals(ch.data[c]), plan.kept_decimals.get(c, 0)
+        return None if d is None or d0 is None else max(d, d0)
+
+    cols, dec = [ch.data["t"]], [exact("t")]
     fd, gd = plan.field_decimals, plan.tensor_decimals
     for i in range(len(plan.sensors)):
         for a in range(3):
@@ -161,7 +167,7 @@ def _process_block(block, plan):
     passthrough += [f"{s}_{a}" for s in plan.sensors for a in _AXES]
     for c in passthrough:
         cols.append(ch.data[c])
-        dec.append(exact_decimals(ch.data[c]))
+        dec.append(exact(c))
     if plan.field_bands:
         for i in range(len(plan.sensors)):
             for a in range(3):
@@ -212,13 +218,14 @@ def make_plan(cal, draws, reader, level=90.0, n_draws=None, seed=0, field_bands=
     model = band_model(cal, draws, n_draws=n_draws, seed=seed, level=level, operator=op)
     blocks = reader.blocks()
     first = next(blocks, None)
-    fd = 1
+    fd, kept = 1, {}
     if first is not None:
         ch = parse_block(first, reader.header, reader.sensors, reader.path, True,
                          reader.saturation)
         if ch.n:
             fd = max(precision_decimals(ch.data[f"{s}_{a}"]) for s in reader.sensors
                      for a in _AXES)
+            kept = {c: exact_decimals(v) for c, v in ch.data.items()}
     has_f = "F_ref" in reader.header
     cols = output_columns(reader.sensors, reader.extra, has_f, op is not None, field_bands,
                           cal_sd=bool(model.draws))
@@ -231,7 +238,8 @@ def make_plan(cal, draws, reader, level=90.0, n_draws=None, seed=0, field_bands=
                      columns=cols, extra=reader.extra, has_f_ref=has_f, field_decimals=fd,
                      tensor_decimals=_tensor_decimals(fd, model.W), field_bands=field_bands,
                      kind=out_kind, check=draws if model.draws else None,
-                     check_epochs=check_epochs, n_draws=n_draws, seed=seed)
+                     check_epochs=check_epochs, n_draws=n_draws, seed=seed,
+                     kept_decimals=kept)
     return plan, first, blocks
 
 

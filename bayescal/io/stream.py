@@ -561,6 +561,9 @@ def format_block(columns, decimals):
         fast = bool(np.all(np.abs(V) * scale < (_FAST_MAX_INT + 1) * scale - 0.5))
     if fast:
         return _format_fast(V, list(decimals))
+    for j, d in enumerate(decimals):
+        if d is not None:                    # no "-0.00" for a value that rounds to zero
+            V[:, j] = np.round(V[:, j], d) + 0.0
     fmts = ["%.17g" if d is None else f"%.{d}f" for d in decimals]
     return format_rows(V, fmts).encode("ascii")
 
@@ -602,7 +605,7 @@ class ChunkWriter:
                 schema = pa.schema([(c, pa.float64()) for c in self.columns], metadata=meta)
                 self._pw = pq.ParquetWriter(self.tmp, schema)
             else:
-                self._fh = open(self.tmp, "wb")  # noqa: SIM115
+                self._fh = open(self.tmp, "wb")
                 self._fh.write(header_lines(self.metadata, self.columns).encode("utf-8"))
         except OSError as exc:
             raise InputError(f"cannot write: {exc.strerror or exc}", self.path) from None
