@@ -30,6 +30,8 @@ VERBS = {
     "accept": "acceptance test of a calibrated build against a spec",
     "acquire": "record from a device over a serial port",
     "demo": "simulate, calibrate and report, in one go",
+    "batch": "calibrate, report and accept every build of a folder (on Dask), fleet summary",
+    "history": "a build or a sensor serial over time from the archive: drift with probability",
 }
 
 

@@ -15,9 +15,9 @@ PKG = pathlib.Path(__file__).resolve().parents[1] / "bayescal"
 
 LAYERS = [
     {"commands", "cli", "__main__"},
-    {"report"},
+    {"report", "fleet"},
     {"qa", "acquire"},
-    {"pipeline", "simulate"},
+    {"pipeline", "simulate", "survey"},
     {"io"},
     {"bayes"},
     {"calib"},

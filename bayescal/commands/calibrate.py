@@ -33,6 +33,11 @@ def add_arguments(p):
                    help="a recording of the same sensors at rest: their noise measured "
                         "independently of the fit (detrended, per axis), compared with the "
                         "noise the calibration leaves (a 'misfit' warning when clearly larger)")
+    p.add_argument("--archive", metavar="DB",
+                   help="also record the calibration in this archive (SQLite file or database "
+                        "URL; see 'bayescal history')")
+    p.add_argument("--build", metavar="NAME",
+                   help="the build's name in the archive (default: the output folder's name)")
 
 
 def run(args):
@@ -66,6 +71,16 @@ def run(args):
         rep_path = os.path.join(args.output, "report.pdf")
         write_report(rep_path, cal, posterior=posterior, recording=rec, array=array)
         written.append(rep_path)
+    if args.archive:
+        from bayescal.fleet.archive import entry_from_calibration, open_archive
+
+        arch = open_archive(args.archive)
+        try:
+            build = args.build or os.path.basename(os.path.normpath(args.output))
+            arch.record(entry_from_calibration(build, cal, array, cal_path, args.recording))
+        finally:
+            arch.close()
+        written.append(f"archive {args.archive}")
     for w in cal.warnings:
         print(f"warning: {w}", file=sys.stderr)
     res = cal.residuals

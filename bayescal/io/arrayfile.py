@@ -30,7 +30,7 @@ _TOP_KEYS = {"name", "reference", "field", "sensors", "sensor_type", "priors", "
              "description"}
 _FIELD_KEYS = {"total_nT", "sd_nT", "latitude_deg", "longitude_deg", "altitude_m", "date",
                "inclination_deg", "declination_deg"}
-_SENSOR_KEYS = {"name", "position_m", "sensor_type", "description"}
+_SENSOR_KEYS = {"name", "position_m", "sensor_type", "description", "serial"}
 #: Keys of the ``[acquisition]`` table (interfaces.md section 4).
 ACQUISITION_KEYS = {"columns", "scale_nT"}
 _NAME_OK = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]*")
@@ -43,6 +43,7 @@ class SensorSpec:
     name: str
     position_m: np.ndarray
     sensor_type: str = "fluxgate"
+    serial: str | None = None      # the sensor's serial number (for the archive's history)
 
 
 @dataclass
@@ -205,7 +206,12 @@ def _sensors(doc, default_type, path, loc):
         if stype not in SENSOR_TYPES:
             raise _err(f"sensor {name!r}: sensor_type must be one of {SENSOR_TYPES}, got "
                        f"{stype!r}", path, loc, *where, "sensor_type")
-        sensors.append(SensorSpec(name=name, position_m=pos, sensor_type=stype))
+        serial = s.get("serial")
+        if serial is not None and not (isinstance(serial, str | int) and str(serial).strip()):
+            raise _err(f"sensor {name!r}: serial must be a non-empty string, got {serial!r}",
+                       path, loc, *where, "serial")
+        sensors.append(SensorSpec(name=name, position_m=pos, sensor_type=stype,
+                                  serial=None if serial is None else str(serial).strip()))
     return sensors
 
 
