@@ -63,7 +63,7 @@ def outputs_of(files, out_dir, method="bayes", report=True):
         out.append(os.path.join(out_dir, "report.pdf"))
     if files.get("spec"):
         out.append(os.path.join(out_dir, "certificate.pdf"))
-    return out + [os.path.join(out_dir, RESULT)]
+    return [*out, os.path.join(out_dir, RESULT)]
 
 
 def is_complete(files, out_dir, method="bayes", report=True):

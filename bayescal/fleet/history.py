@@ -14,6 +14,7 @@ Without sds (least squares) no probability is given.
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 from dataclasses import dataclass, field
@@ -103,12 +104,15 @@ def history(archive, build=None, serial=None, quantities=None):
                else "", r["quantity"], r["component"])
         out.series.setdefault(key, []).append(r)
     for key, rs in out.series.items():
-        for a, b in zip(rs, rs[1:], strict=False):
+        for a, b in itertools.pairwise(rs):
             d = b["mean"] - a["mean"]
             sd = p = None
             if a["sd"] is not None and b["sd"] is not None:
                 sd = math.hypot(a["sd"], b["sd"])
-                p = 2.0 * _phi(abs(d) / sd) - 1.0 if sd > 0 else 1.0
+                if sd > 0:
+                    p = 2.0 * _phi(abs(d) / sd) - 1.0
+                else:                  # fixed by definition (the reference's misalignment)
+                    p = 0.0 if d == 0 else 1.0
             out.changes.append(Change(
                 serial=a["serial"], sensor=a["sensor"] if serial is None else
                 f"{a['sensor']}->{b['sensor']}" if a["sensor"] != b["sensor"] else a["sensor"],
