@@ -1,0 +1,128 @@
+"""Benchmark of the streaming ``bayescal apply``: epochs per second and peak memory.
+
+    .venv/bin/python scripts/bench_apply.py --epochs 1000000 3000000 [--parquet] [--workers 2]
+
+Calibrates the demo cross once (Bayesian, 1500 epochs), writes surveys of the given lengths
+(4 sensors at 0.01 nT, t to 1 ms: 13 columns, ~108 bytes a row), runs ``bayescal apply``
+on each in a fresh process and reports wall time, CPU time, epochs per second and the
+peak resident memory of the apply process (GNU time's %M; with ``--workers`` that is the
+main process only, the workers' memory is bounded by the blocks in flight). Also checks
+the Gaussian bands against the draw-by-draw ones at 200 epochs of the survey (largest and
+mean difference in Monte Carlo standard errors).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+BIN = os.path.dirname(sys.executable)
+sys.path.insert(0, ROOT)
+
+
+def make_survey(path, n, base):
+    from bayescal.io.stream import ChunkWriter, format_block
+
+    cols = ["t"] + [f"s{i}_{a}" for i in range(1, 5) for a in "xyz"]
+    with ChunkWriter(path, {"array": "cross4-demo"}, cols) as w:
+        for s0 in range(0, n, len(base)):
+            k = min(len(base), n - s0)
+            t = (s0 + np.arange(k)) / 1000.0
+            w.write(format_block([t, *base[:k].T], [3] + [2] * 12))
+
+
+def apply(cal, survey, out, extra):
+    stats = out + ".time"
+    cmd = ["/usr/bin/time", "-o", stats, "-f", "%M %U %S",
+           os.path.join(BIN, "bayescal"), "apply", cal, survey, "-o", out, "--quiet", *extra]
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if p.returncode != 0:
+        sys.exit(f"apply failed: {p.stderr[-1500:]}")
+    with open(stats) as fh:
+        rss_kb, user, system = fh.read().split()[-3:]
+    os.remove(stats)
+    return wall, float(user) + float(system), float(rss_kb) / 1024.0, p.stderr
+
+
+def band_check(cal_dir, x):
+    from bayescal.calib.bands import band_model, check_band
+    from bayescal.calib.tensor import tensor_operator
+    from bayescal.io.draws import load_result
+
+    L = load_result(cal_dir)
+    m = band_model(L.calibration, L.draws, level=90,
+                   operator=tensor_operator(L.calibration.positions))
+    c = check_band(m, L.draws, x, n_noise=8)
+    return c, m.draws
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--epochs", type=int, nargs="+", default=[1_000_000, 3_000_000])
+    ap.add_argument("--parquet", action="store_true", help="also Parquet in (needs pyarrow)")
+    ap.add_argument("--workers", type=int, default=0, help="also on a local Dask cluster")
+    ap.add_argument("--work", default=None)
+    a = ap.parse_args()
+    from bayescal.io.arrayfile import read_array
+    from bayescal.io.recording import write_recording
+    from bayescal.simulate import simulate
+
+    work = a.work or tempfile.mkdtemp(prefix="bench-apply-")
+    os.makedirs(work, exist_ok=True)
+    arr_path = os.path.join(ROOT, "data", "cross4-demo.toml")
+    array = read_array(arr_path)
+    cal_dir = os.path.join(work, "cal")
+    if not os.path.exists(os.path.join(cal_dir, "posterior.nc")):
+        sim = simulate(array, n=1500, noise_nT=1.0, attitudes="sphere", seed=1)
+        rec = os.path.join(work, "cal.csv")
+        write_recording(sim.recording, rec)
+        subprocess.run([os.path.join(BIN, "bayescal"), "calibrate", rec, "--array", arr_path,
+                        "-o", cal_dir, "--no-report"], check=True, capture_output=True)
+        survey = simulate(array, n=100_000, noise_nT=1.0, attitudes="survey", seed=2,
+                          errors=sim.errors)
+        np.save(os.path.join(work, "base.npy"),
+                np.round(survey.recording.stacked(array.names).reshape(-1, 12), 2))
+    base = np.load(os.path.join(work, "base.npy"))
+    c, D = band_check(cal_dir, base[::500][:200].reshape(-1, 4, 3))
+    print(f"bands vs draw-by-draw ({D} draws x 8 noise samples) at {c.epochs} epochs: largest "
+          f"difference {c.worst:.2f} Monte Carlo standard errors (ok: {c.ok})")
+    cal = os.path.join(cal_dir, "calibration.json")
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (shared machine)")
+    for n in a.epochs:
+        survey = os.path.join(work, f"survey-{n}.csv")
+        if not os.path.exists(survey):
+            make_survey(survey, n, base)
+        runs = [("CSV -> CSV", survey, [])]
+        if a.workers:
+            runs.append((f"CSV -> CSV, Dask {a.workers} workers", survey,
+                         ["--workers", str(a.workers)]))
+        if a.parquet:
+            pq = survey[:-4] + ".parquet"
+            if not os.path.exists(pq):
+                import pyarrow.csv as pc
+                import pyarrow.parquet as ppq
+
+                ppq.write_table(pc.read_csv(survey, read_options=pc.ReadOptions(skip_rows=2)),
+                                pq)
+            runs.append(("Parquet -> CSV", pq, []))
+        for label, src, extra in runs:
+            out = os.path.join(work, "out.csv")
+            wall, cpu, rss, _ = apply(cal, src, out, extra)
+            size = os.path.getsize(out) / 1e9
+            os.remove(out)
+            print(f"  {n:>10,} epochs x 4 sensors, {label:<28} {wall:7.1f} s wall "
+                  f"({n / wall:>9,.0f} epochs/s), {cpu:7.1f} s CPU ({n / cpu:>9,.0f} "
+                  f"epochs/CPU-s), peak RSS {rss:5.0f} MB, output {size:.2f} GB")
+
+
+if __name__ == "__main__":
+    main()

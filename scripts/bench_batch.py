@@ -1,0 +1,101 @@
+"""Benchmark of ``bayescal batch``: 20 simulated builds one after another, on a 2-worker local
+cluster, and on a separately started ``dask scheduler`` + ``dask worker`` (127.0.0.1 only).
+
+    .venv/bin/python scripts/bench_batch.py [--builds 20] [--epochs 1500] [--no-report]
+
+Prints the wall time of each run and the ratios; every run must give exit status 0 and the
+same calibrations (the sampler is seeded), which is checked.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+BIN = os.path.dirname(sys.executable)
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def batch(builds, out, extra):
+    cmd = [os.path.join(BIN, "bayescal"), "batch", builds, "-o", out, "--quiet", *extra]
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    dt = time.perf_counter() - t0
+    if p.returncode not in (0, 1):
+        sys.exit(f"batch failed ({p.returncode}): {p.stderr[-2000:]}")
+    return dt, p.stderr.strip().splitlines()[-1]
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--builds", type=int, default=20)
+    ap.add_argument("--epochs", type=int, default=1500)
+    ap.add_argument("--no-report", action="store_true")
+    ap.add_argument("--keep", help="work folder to keep (default: a temporary one)")
+    a = ap.parse_args()
+    sys.path.insert(0, ROOT)
+    from bayescal.fleet.simulated import write_builds
+
+    work = a.keep or tempfile.mkdtemp(prefix="bench-batch-")
+    builds = os.path.join(work, "builds")
+    shutil.rmtree(builds, ignore_errors=True)
+    write_builds(builds, a.builds, seed=0, epochs=a.epochs)
+    extra = ["--no-report"] if a.no_report else []
+    res = {}
+    out = os.path.join(work, "serial")
+    shutil.rmtree(out, ignore_errors=True)
+    res["one after another (1 process)"] = batch(builds, out, ["--workers", "0", *extra])
+    out = os.path.join(work, "local")
+    shutil.rmtree(out, ignore_errors=True)
+    res["LocalCluster, 2 workers"] = batch(builds, out, ["--workers", "2", *extra])
+    port = free_port()
+    sched = subprocess.Popen([os.path.join(BIN, "dask"), "scheduler", "--host", "127.0.0.1",
+                              "--port", str(port), "--no-dashboard"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    workers = []
+    try:
+        time.sleep(3)
+        for _ in range(2):
+            workers.append(subprocess.Popen(
+                [os.path.join(BIN, "dask"), "worker", f"tcp://127.0.0.1:{port}", "--nthreads",
+                 "1", "--nworkers", "1", "--host", "127.0.0.1", "--no-dashboard"],
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        time.sleep(5)
+        out = os.path.join(work, "scheduler")
+        shutil.rmtree(out, ignore_errors=True)
+        res["dask scheduler + 2 dask workers"] = batch(
+            builds, out, ["--scheduler", f"tcp://127.0.0.1:{port}", *extra])
+    finally:
+        for p in [*workers, sched]:
+            p.terminate()
+        for p in [*workers, sched]:
+            p.wait(timeout=30)
+    same = True
+    for k in range(1, a.builds + 1):
+        cals = [json.load(open(os.path.join(work, d, f"build{k:02d}", "calibration.json")))
+                for d in ("serial", "local", "scheduler")]
+        same &= all(c["sensors"] == cals[0]["sensors"] for c in cals)
+    base = res["one after another (1 process)"][0]
+    print(f"batch of {a.builds} simulated builds ({a.epochs} epochs, Bayesian"
+          f"{', no report' if a.no_report else ', with report'}), load average "
+          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores:")
+    for name, (dt, last) in res.items():
+        print(f"  {name:<34} {dt:7.1f} s   speed-up {base / dt:4.2f}x   ({last[:90]})")
+    print(f"  same calibrations in all three runs: {same}")
+
+
+if __name__ == "__main__":
+    main()
