@@ -56,7 +56,7 @@ def test_sqlite_archive(cross_cal_ls, tmp_path):
     with pytest.raises(InputError, match="no such archive"):
         open_archive(str(tmp_path / "none.sqlite"), create=False)
     (tmp_path / "junk.sqlite").write_text("not a database")
-    with pytest.raises(InputError, match="cannot open the archive|not a bayescal archive"):
+    with pytest.raises(InputError, match=r"cannot open the archive|not a bayescal archive"):
         open_archive(str(tmp_path / "junk.sqlite"), create=False)
 
 
