@@ -139,6 +139,7 @@ def process_block(block, plan):
 
 
 def _process_block(block, plan):
+    """:func:`process_block` without touching the BLAS threads (the caller limits them)."""
     ch = parse_block(block, plan.header, plan.sensors, plan.path, plan.skip_bad,
                      plan.saturation)
     n = ch.n
@@ -151,7 +152,8 @@ def _process_block(block, plan):
     worst = 0.0
     if plan.check is not None and m.draws:
         k = np.unique(np.linspace(0, n - 1, min(plan.check_epochs, n)).astype(int))
-        worst = check_band(m, plan.check, x[k], plan.n_draws, plan.seed).worst
+        worst = check_band(m, plan.check, x[k], plan.n_draws, plan.seed, n_noise=1,
+                           max_draws=1000).worst
     def exact(c):
         """The decimals of a column kept as read: the first block's, or more when needed."""
         d, d0 = exact_decimals(ch.data[c]), plan.kept_decimals.get(c, 0)
@@ -244,7 +246,7 @@ def make_plan(cal, draws, reader, level=90.0, n_draws=None, seed=0, field_bands=
 
 
 def apply_survey(plan, first, blocks, out_path, metadata, client=None, progress=None,
-                 in_flight=None):
+                 in_flight=None, threads=1):
     """Write the calibrated survey block by block.
 
     Parameters
@@ -259,6 +261,9 @@ def apply_survey(plan, first, blocks, out_path, metadata, client=None, progress=
         Stepped once per block with its size in bytes.
     in_flight : int or None
         Blocks submitted ahead (default twice the workers, at least 2).
+    threads : int
+        Without a client: blocks processed by this many threads at once
+        (numpy and pandas release the GIL for most of the work).
 
     Returns
     -------
@@ -285,14 +290,35 @@ def apply_survey(plan, first, blocks, out_path, metadata, client=None, progress=
         yield from blocks
 
     with ChunkWriter(out_path, metadata, plan.columns) as w:
-        if client is None:
-            for b in all_blocks():
-                take(process_block(b, plan))
+        if client is None and threads <= 1:
+            from threadpoolctl import threadpool_limits
+
+            with threadpool_limits(1):
+                for b in all_blocks():
+                    take(_process_block(b, plan))
+        elif client is None:
+            _run_on_threads(threads, plan, all_blocks(), take)
         else:
             _run_on_client(client, plan, all_blocks(), take, in_flight)
         check_min_rows(summary.epochs, plan.path, len(summary.skipped))
     summary.skipped.sort()
     return summary
+
+
+def _run_on_threads(threads, plan, blocks, take):
+    """Process blocks on a thread pool, a few in flight, results taken in order."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1), ThreadPoolExecutor(threads) as pool:
+        pending = []
+        for b in blocks:
+            pending.append(pool.submit(_process_block, b, plan))
+            while len(pending) > threads:
+                take(pending.pop(0).result())
+        while pending:
+            take(pending.pop(0).result())
 
 
 def _run_on_client(client, plan, blocks, take, in_flight=None):

@@ -279,7 +279,7 @@ def _edge_se(width_sd, level, n):
     return width_sd * np.sqrt(q * (1 - q) / n) / stats.norm.pdf(zq)
 
 
-def check_band(model, draws, readings, n_draws=None, seed=0, n_noise=4):
+def check_band(model, draws, readings, n_draws=None, seed=0, n_noise=4, max_draws=None):
     """Compare :meth:`BandModel.evaluate` with :func:`draw_by_draw` at the given epochs.
 
     Parameters
@@ -292,6 +292,8 @@ def check_band(model, draws, readings, n_draws=None, seed=0, n_noise=4):
     n_draws, seed : as given to :func:`band_model`.
     n_noise : int
         Noise samples per draw in the brute-force band.
+    max_draws : int or None
+        Use at most this many of those draws (seeded) in the brute-force band.
 
     Returns
     -------
@@ -302,6 +304,8 @@ def check_band(model, draws, readings, n_draws=None, seed=0, n_noise=4):
     if not model.draws or draws is None:
         return BandCheck(0.0, len(x), 0)
     idx = np.arange(draws.n) if n_draws is None else draws.subsample(n_draws, seed)
+    if max_draws is not None and len(idx) > max_draws:
+        idx = np.sort(np.random.default_rng(seed + 7).choice(idx, max_draws, replace=False))
     O, M = draws["offset_nT"][idx], draws["matrix"][idx]
     ev = model.evaluate(x, tensor=model.W is not None)
     ref = draw_by_draw(O, M, model.noise, x, model.W, model.level, n_noise, seed + 1)

@@ -39,6 +39,9 @@ def add_arguments(p):
                    help="Dask scheduler (tcp://host:port): blocks are processed on its workers")
     p.add_argument("--workers", type=int, default=0,
                    help="start a local Dask cluster of this many workers (default 0: none)")
+    p.add_argument("--threads", type=int, default=min(2, os.cpu_count() or 1),
+                   help="without Dask: blocks processed by this many threads at once "
+                        "(default: 2, or 1 on a one-core machine)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
@@ -109,7 +112,7 @@ def run(args):
             client, cluster = get_client(args.scheduler, args.workers or 2)
         prog = Progress("apply", total=reader.size, unit="bytes", enabled=not args.quiet)
         summary = apply_survey(plan, first, blocks, args.output, meta, client=client,
-                               progress=prog)
+                               progress=prog, threads=max(args.threads, 1))
         prog.close()
     finally:
         if client is not None:
