@@ -56,7 +56,11 @@ class Progress:
             what = f"{self.done:,.0f} of {self.total:,.0f} {self.unit} ({100 * frac:.0f} %)"
         else:
             what = f"{self.done:,.0f} {self.unit}"
-        tail = f", {rate:,.0f} {self.unit}/s" if rate and self.unit else ""
+        if rate and self.unit:
+            tail = (f", {rate:,.0f} {self.unit}/s" if rate >= 10 else
+                    f", {60 * rate:.2g} {self.unit}/min")
+        else:
+            tail = ""
         return f"{self.label}: {what}{tail}{(', ' + note) if note else ''}"
 
     def step(self, n=1, note=""):
