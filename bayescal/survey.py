@@ -258,7 +258,7 @@ def apply_survey(plan, first, blocks, out_path, metadata, client=None, progress=
     client : dask.distributed.Client or None
         Blocks are processed on its workers when given.
     progress : Progress or None
-        Stepped once per block with its size in bytes.
+        Stepped once per block with its size in MB.
     in_flight : int or None
         Blocks submitted ahead (default twice the workers, at least 2).
     threads : int
@@ -282,7 +282,7 @@ def apply_survey(plan, first, blocks, out_path, metadata, client=None, progress=
         if res.n:
             w.write(res.payload)
         if progress is not None:
-            progress.step(res.nbytes, note=f"block {res.index + 1}, {summary.epochs:,} epochs")
+            progress.step(res.nbytes / 1e6, note=f"block {res.index + 1}, {summary.epochs:,} epochs")
 
     def all_blocks():
         if first is not None:

@@ -110,7 +110,7 @@ def run(args):
             from bayescal.fleet.cluster import get_client
 
             client, cluster = get_client(args.scheduler, args.workers or 2)
-        prog = Progress("apply", total=reader.size, unit="bytes", enabled=not args.quiet)
+        prog = Progress("apply", total=reader.size / 1e6, unit="MB", enabled=not args.quiet)
         summary = apply_survey(plan, first, blocks, args.output, meta, client=client,
                                progress=prog, threads=max(args.threads, 1))
         prog.close()
