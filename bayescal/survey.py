@@ -282,7 +282,8 @@ def apply_survey(plan, first, blocks, out_path, metadata, client=None, progress=
         if res.n:
             w.write(res.payload)
         if progress is not None:
-            progress.step(res.nbytes / 1e6, note=f"block {res.index + 1}, {summary.epochs:,} epochs")
+            progress.step(res.nbytes / 1e6,
+                          note=f"block {res.index + 1}, {summary.epochs:,} epochs")
 
     def all_blocks():
         if first is not None:
