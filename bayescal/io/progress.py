@@ -51,11 +51,13 @@ class Progress:
     def line(self, note=""):
         """The current state in words."""
         rate = self._rate()
+        f = ",.0f" if max(self.total or 0, self.done) >= 100 else ",.2f"
         if self.total:
             frac = min(self.done / self.total, 1.0)
-            what = f"{self.done:,.0f} of {self.total:,.0f} {self.unit} ({100 * frac:.0f} %)"
+            what = (f"{self.done:{f}} of {self.total:{f}} {self.unit} "
+                    f"({100 * frac:.0f} %)")
         else:
-            what = f"{self.done:,.0f} {self.unit}"
+            what = f"{self.done:{f}} {self.unit}"
         if rate and self.unit:
             tail = (f", {rate:,.0f} {self.unit}/s" if rate >= 10 else
                     f", {60 * rate:.2g} {self.unit}/min")
