@@ -193,7 +193,12 @@ def plot_history(h, path, show=("offset_nT", "scale", "noise_nT")):
                       f"{f' ({unit})' if unit else ''}", fontsize=8)
         ax.legend(fontsize=5, ncol=4, loc="best")
         ax.tick_params(labelsize=7)
-    axes[-1, 0].set_xlabel("calibration (oldest first)", fontsize=8)
+    first = next(iter(h.series.values()), [])
+    ticks = [f"#{r['id']}\n{str(r['calibrated_at'])[:16].replace('T', ' ')}" for r in first]
+    for ax in axes[:, 0]:
+        ax.set_xticks(range(len(ticks)))
+        ax.set_xticklabels(ticks, fontsize=6)
+    axes[-1, 0].set_xlabel("calibration (archive id and time, oldest first)", fontsize=8)
     fig.suptitle(f"history of {h.what} (bars: 90 % intervals)", fontsize=9)
     fig.tight_layout()
     fig.savefig(os.fspath(path))
