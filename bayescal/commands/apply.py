@@ -30,8 +30,8 @@ def add_arguments(p):
     p.add_argument("--seed", type=int, default=0,
                    help="seed of the draw subsample and of the band check (default 0)")
     p.add_argument("--skip-bad", action="store_true", help="skip bad rows (reported)")
-    p.add_argument("--block-epochs", type=int, default=20_000,
-                   help="epochs per block read, computed and written at once (default 20000)")
+    p.add_argument("--block-epochs", type=int, default=10_000,
+                   help="epochs per block read, computed and written at once (default 10000)")
     p.add_argument("--no-field-bands", action="store_true",
                    help="do not write the bands of each calibrated field component "
                         "(|B| and tensor bands are still written)")
