@@ -32,6 +32,8 @@ VERBS = {
     "export": "export a calibration to ArduPilot, PX4, magcal, MotionCal, C, ROS or JSON",
     "demo": "simulate, calibrate and report, in one go",
     "report": "(re)write the report of a calibration folder",
+    "batch": "calibrate, report and accept every build of a folder (on Dask), fleet summary",
+    "history": "a build or a sensor serial over time from the archive: drift with probability",
 }
 
 

@@ -15,9 +15,9 @@ PKG = pathlib.Path(__file__).resolve().parents[1] / "bayescal"
 
 LAYERS = [
     {"commands", "cli", "__main__"},
-    {"report", "export"},
+    {"report", "export", "fleet"},
     {"qa", "acquire"},
-    {"pipeline", "simulate", "validation"},
+    {"pipeline", "simulate", "validation", "survey"},
     {"io"},
     {"bayes"},
     {"calib"},
