@@ -307,7 +307,7 @@ def _last_t(text, jt):
 
 
 def _fast_parse(text, ncol):
-    """pandas' C parser on a clean block; None when anything is unusual."""
+    """Pandas' C parser on a clean block; None when anything is unusual."""
     if "#" in text or "\n\n" in text or text.startswith("\n"):
         return None
     try:
