@@ -24,6 +24,8 @@ from bayescal.io.recording import Recording
 
 __all__ = [
     "ATTITUDES",
+    "HARDWARE_RANGES",
+    "HardwareRanges",
     "SensorErrors",
     "Simulation",
     "attitude_sequence",
@@ -73,19 +75,113 @@ class SensorErrors:
         return np.diag(self.scale) @ c_no(*self.angles_deg) @ self.hard_iron_nT + self.bias_nT
 
 
+@dataclass(frozen=True)
+class HardwareRanges:
+    """Ranges of real sensors' errors, for simulated truth (NOT the model's priors).
+
+    Every error is drawn uniformly within +-its half-width (a bounded, flat
+    distribution, deliberately not the priors' normals), the noise sd
+    log-uniformly within ``noise_nT``. The values and their sources are in
+    docs/method.md section 7.
+
+    Attributes
+    ----------
+    bias_nT, hard_iron_nT : float
+        Half-widths of the sensor's own zero-field offset and of the platform's
+        hard iron, per axis (nT).
+    scale : float
+        Half-width of k - 1.
+    nonorth_deg : float
+        Half-width of each of psi, theta, phi.
+    soft_iron : float
+        Half-width of each entry of the symmetric K.
+    misalignment_deg : float
+        Half-width of each component of the mounting rotation vector.
+    noise_nT : (float, float)
+        Range of the noise sd per axis (log-uniform).
+    """
+
+    bias_nT: float
+    hard_iron_nT: float
+    scale: float
+    nonorth_deg: float
+    soft_iron: float
+    misalignment_deg: float
+    noise_nT: tuple
+
+
+#: Realistic hardware, per sensor type (docs/method.md section 7 gives the sources).
+HARDWARE_RANGES = {
+    "fluxgate": HardwareRanges(bias_nT=50.0, hard_iron_nT=400.0, scale=0.02, nonorth_deg=0.5,
+                               soft_iron=0.01, misalignment_deg=1.0, noise_nT=(0.3, 3.0)),
+    "mems": HardwareRanges(bias_nT=30000.0, hard_iron_nT=20000.0, scale=0.05, nonorth_deg=1.0,
+                           soft_iron=0.03, misalignment_deg=2.0, noise_nT=(100.0, 500.0)),
+}
+
+
+def _draw_from_ranges(n_sensors, ref_index, r, noise_nT, rng):
+    """Errors drawn uniformly within the hardware ranges ``r``."""
+    u = lambda h, size: rng.uniform(-h, h, size)  # noqa: E731
+    if noise_nT is None:
+        lo, hi = np.log(r.noise_nT[0]), np.log(r.noise_nT[1])
+        noise = np.exp(rng.uniform(lo, hi, n_sensors))
+    else:
+        noise = np.broadcast_to(np.asarray(noise_nT, float), (n_sensors,))
+    out = []
+    for i in range(n_sensors):
+        a = u(r.soft_iron, (3, 3))
+        out.append(SensorErrors(
+            scale=1.0 + u(r.scale, 3),
+            angles_deg=u(r.nonorth_deg, 3),
+            soft_iron=np.triu(a) + np.triu(a, 1).T,
+            hard_iron_nT=u(r.hard_iron_nT, 3),
+            bias_nT=u(r.bias_nT, 3),
+            mount_rotvec_deg=(np.zeros(3) if i == ref_index else u(r.misalignment_deg, 3)),
+            noise_nT=float(noise[i]),
+        ))
+    return out
+
+
 def draw_errors(n_sensors, ref_index=0, sensor_type="fluxgate", priors=None, noise_nT=1.0,
-                rng=None):
-    """Draw every sensor's errors from the prior.
+                rng=None, ranges=None):
+    """Draw every sensor's errors from the prior, or from hardware ranges.
 
     The reference sensor has no mounting rotation: its frame defines the platform's.
+
+    Parameters
+    ----------
+    n_sensors, ref_index : int
+    sensor_type : str
+        Chooses the default priors (and the default ranges, see ``ranges``).
+    priors : Priors, optional
+        Draw from these (normal) priors; the sensor type's defaults when None.
+    noise_nT : float or sequence of float or None
+        Noise sd per sensor; None with ``ranges`` draws it from the ranges.
+    rng : seed or Generator
+    ranges : HardwareRanges or str or True, optional
+        Draw from realistic hardware instead of the priors (uniform within the
+        ranges): a :class:`HardwareRanges`, a key of :data:`HARDWARE_RANGES`, or
+        True for ``HARDWARE_RANGES[sensor_type]``. Used by the honesty study so
+        that the truth does not come from the model's own assumptions.
 
     Returns
     -------
     list of SensorErrors
     """
     rng = np.random.default_rng(rng)
+    if ranges is not None and ranges is not False:
+        if ranges is True:
+            ranges = sensor_type
+        if isinstance(ranges, str):
+            try:
+                ranges = HARDWARE_RANGES[ranges]
+            except KeyError:
+                raise InputError(f"unknown hardware ranges {ranges!r} "
+                                 f"(one of {', '.join(HARDWARE_RANGES)})") from None
+        return _draw_from_ranges(n_sensors, ref_index, ranges, noise_nT, rng)
     p = priors or priors_for(sensor_type)
-    noise = np.broadcast_to(np.asarray(noise_nT, float), (n_sensors,))
+    noise = np.broadcast_to(np.asarray(1.0 if noise_nT is None else noise_nT, float),
+                            (n_sensors,))
     out = []
     for i in range(n_sensors):
         a = rng.normal(0.0, p.soft_iron_sd, (3, 3))
@@ -183,7 +279,8 @@ def _output_frame(C_ref):
 
 def simulate(array, n=3000, noise_nT=1.0, attitudes="sphere", seed=0, errors=None,
              drift_nT=0.0, spikes=0.0, spike_nT=2000.0, dipole=None, sample_rate_hz=10.0,
-             field_total_nT=None, tilt_deg=30.0, survey_length_m=10.0, f_ref_noise_nT=0.05):
+             field_total_nT=None, tilt_deg=30.0, survey_length_m=10.0, f_ref_noise_nT=0.05,
+             ranges=None):
     """Simulate a recording of an array turned in the geomagnetic field.
 
     Parameters
@@ -214,6 +311,9 @@ def simulate(array, n=3000, noise_nT=1.0, attitudes="sphere", seed=0, errors=Non
         True total field; the array file's value by default.
     survey_length_m : float
         With ``attitudes="survey"``, the array moves along world x over this length.
+    ranges : HardwareRanges or str or True, optional
+        Draw the errors (when ``errors`` is None) from realistic hardware ranges
+        instead of the priors (see :func:`draw_errors`).
 
     Returns
     -------
@@ -226,7 +326,7 @@ def simulate(array, n=3000, noise_nT=1.0, attitudes="sphere", seed=0, errors=Non
     ref = array.ref_index
     if errors is None:
         p = priors_for(array.sensor_type, array.priors, array.path)
-        errors = draw_errors(S, ref, array.sensor_type, p, noise_nT, rng)
+        errors = draw_errors(S, ref, array.sensor_type, p, noise_nT, rng, ranges=ranges)
     elif len(errors) != S:
         raise InputError(f"{len(errors)} sensor error sets for {S} sensors")
     F0 = float(array.field.total() if field_total_nT is None else field_total_nT)

@@ -15,9 +15,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import stats
 
+from bayescal.bayes.conflict import resolve_priors
 from bayescal.bayes.marginal import MarginalModel
 from bayescal.bayes.model import ArrayModel
-from bayescal.bayes.priors import priors_for
 from bayescal.bayes.sampler import laplace, run_until_converged
 from bayescal.calib.result import Calibration, derived_quantities
 from bayescal.calib.tensor import TENSOR_COLUMNS, tensor_operator_or_none
@@ -187,13 +187,16 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
     PosteriorResult
     """
     names, ref = array.names, array.ref_index
-    priors = [priors_for(s.sensor_type, array.priors, array.path) for s in array.sensors]
     free = f_source != "F_ref"
     fprior = (array.field.total(), array.field.sd_nT)
     if robust:
         ls_r = calibrate_ls(x, F, ref, names, loss="soft_l1")
         ls = ls_r if np.all(np.isfinite(ls_r.noise)) else ls
-    seed_warn = []
+    # the sensor type (from the data when the array file gives none) and priors widened
+    # where the seed conflicts with them (bayescal.bayes.conflict)
+    resolution = resolve_priors(array, ls, x, F)
+    priors = resolution.priors
+    seed_warn = list(resolution.warnings)
     if _implausible_seed(ls, priors):
         # the two-stage fit breaks where the attitudes do not span the sphere (a planar
         # turn puts the ellipsoid's centre anywhere along the missing axis); the joint
@@ -276,6 +279,8 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
         "criteria": {"rhat_max": rhat_max, "ess_min": ess_min},
         "robust": {"enabled": bool(robust), "downweighted_epochs": n_down,
                    "student_t_nu": NU, "outlier_p": OUTLIER_P},
+        "sensor_type_chosen": resolution.sensor_type_chosen,
+        "prior_conflicts": resolution.conflicts,
     }
     warns = list(seed_warn)
     if n_down:

@@ -1,9 +1,17 @@
 """Default priors of the sensor errors, for fluxgate and MEMS sensors.
 
-The same numbers serve the simulator (errors drawn from the prior) and the
-Bayesian model (the prior it assumes), so an honesty study that draws arrays
-from the prior checks the calibration against what it claims. Every value can
-be overridden in the array file's ``[priors]`` table, e.g.::
+The defaults are set to *contain real hardware* (docs/method.md section 7
+gives the sources): a fluxgate on a platform has offsets (bias plus the
+platform's hard iron) of hundreds of nT, scale errors of ~2 %, axes ~0.5 deg
+off orthogonal, ~1 % soft iron and ~0.5-1 deg mounting misalignment; a MEMS
+(AMR) sensor on a board, such as the HMC5883L or QMC5883L, has offsets of
+tens of thousands of nT, scale errors of ~5 % and noise of hundreds of nT.
+
+The simulator does NOT draw from these priors by default in honesty studies:
+it has its own table of hardware ranges (:data:`bayescal.simulate.HARDWARE_RANGES`),
+so that a study checks the calibration against hardware, not against what the
+model assumes. Every value can be overridden in the array file's ``[priors]``
+table, e.g.::
 
     [priors]
     offset_sd_nT = 300.0
@@ -16,7 +24,7 @@ from dataclasses import asdict, dataclass, fields, replace
 
 from bayescal.errors import InputError
 
-__all__ = ["Priors", "default_priors", "priors_for"]
+__all__ = ["SENSOR_TYPES", "Priors", "default_priors", "priors_for", "widened"]
 
 
 @dataclass(frozen=True)
@@ -62,12 +70,20 @@ class Priors:
         return diag * self.matrix_sd_scale, off * self.matrix_sd_scale
 
 
+#: The documented defaults (docs/method.md section 7). Each sd is chosen so that the
+#: hardware ranges of the sources sit within about 2 prior sds.
 _DEFAULTS = {
-    "fluxgate": Priors(offset_sd_nT=100.0, scale_sd=0.01, nonorth_sd_deg=0.2, soft_iron_sd=1e-3,
-                       misalignment_sd_deg=0.5, noise_median_nT=1.0),
-    "mems": Priors(offset_sd_nT=5000.0, scale_sd=0.05, nonorth_sd_deg=1.0, soft_iron_sd=0.02,
-                   misalignment_sd_deg=2.0, noise_median_nT=100.0),
+    # offsets: sensor bias (few nT to ~50 nT) plus platform hard iron (100s of nT);
+    # scale 2 %, non-orthogonality 0.5 deg, soft iron 1 %, misalignment 1 deg
+    "fluxgate": Priors(offset_sd_nT=300.0, scale_sd=0.02, nonorth_sd_deg=0.5, soft_iron_sd=0.01,
+                       misalignment_sd_deg=1.0, noise_median_nT=1.0, matrix_sd_scale=1.5),
+    # offsets: AMR bridge offset plus board hard iron, 10,000s of nT (up to ~100,000);
+    # gain tolerance 5 %, non-orthogonality ~1 deg, soft iron ~3 %, noise 100s of nT
+    "mems": Priors(offset_sd_nT=30000.0, scale_sd=0.05, nonorth_sd_deg=1.0, soft_iron_sd=0.03,
+                   misalignment_sd_deg=2.0, noise_median_nT=200.0, matrix_sd_scale=1.5),
 }
+
+SENSOR_TYPES = tuple(_DEFAULTS)
 
 
 def default_priors(sensor_type="fluxgate"):
@@ -95,3 +111,8 @@ def priors_for(sensor_type="fluxgate", overrides=None, path=None):
 def as_dict(p):
     """The priors as a plain dict (for reports and diagnostics)."""
     return asdict(p)
+
+
+def widened(p, **factors):
+    """A copy of ``p`` with some sds multiplied by factors (``offset_sd_nT=3.0``, ...)."""
+    return replace(p, **{k: getattr(p, k) * float(f) for k, f in factors.items()})

@@ -38,11 +38,17 @@ _NAME_OK = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]*")
 
 @dataclass
 class SensorSpec:
-    """One sensor of the array: its name and position (m) in the platform frame."""
+    """One sensor of the array: its name and position (m) in the platform frame.
+
+    ``sensor_type_given`` is False when the array file gave no ``sensor_type``
+    (neither for the sensor nor at the top) and ``"fluxgate"`` was defaulted:
+    the calibration may then choose the type from the data.
+    """
 
     name: str
     position_m: np.ndarray
     sensor_type: str = "fluxgate"
+    sensor_type_given: bool = True
 
 
 @dataclass
@@ -177,7 +183,7 @@ def _unknown(keys, allowed, where, path, loc, table=None, index=None):
                    path, loc, table, index, extra[0])
 
 
-def _sensors(doc, default_type, path, loc):
+def _sensors(doc, default_type, path, loc, type_given=True):
     sensors_doc = doc.get("sensors")
     if not isinstance(sensors_doc, list) or not sensors_doc:
         raise _err("needs at least one [[sensors]] table with a name and position_m",
@@ -201,11 +207,13 @@ def _sensors(doc, default_type, path, loc):
                        f"{pos!r})", path, loc, *where, "position_m")
         pos = np.array([_num(p, f"sensor {name!r} position_m", path, loc, *where, "position_m")
                         for p in pos])
+        given = "sensor_type" in s or type_given
         stype = s.get("sensor_type", default_type)
         if stype not in SENSOR_TYPES:
             raise _err(f"sensor {name!r}: sensor_type must be one of {SENSOR_TYPES}, got "
                        f"{stype!r}", path, loc, *where, "sensor_type")
-        sensors.append(SensorSpec(name=name, position_m=pos, sensor_type=stype))
+        sensors.append(SensorSpec(name=name, position_m=pos, sensor_type=stype,
+                                  sensor_type_given=given))
     return sensors
 
 
@@ -314,7 +322,7 @@ def array_from_dict(doc, path=None, text=None):
     if default_type not in SENSOR_TYPES:
         raise _err(f"sensor_type must be one of {SENSOR_TYPES}, got {default_type!r}",
                    path, loc, key="sensor_type")
-    sensors = _sensors(doc, default_type, path, loc)
+    sensors = _sensors(doc, default_type, path, loc, "sensor_type" in doc)
     names = [s.name for s in sensors]
     ref = doc.get("reference", names[0])
     if ref not in names:
