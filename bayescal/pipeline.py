@@ -167,6 +167,24 @@ def calibrate(recording, array, method="bayes", seed=0, progress=False, static=N
     return CalibrationRun(cal, posterior)
 
 
+def _identifiability(x, F, cal, array, diag, fsrc, values):
+    """What the data determine (:func:`bayescal.calib.identify.identify_calibration`).
+
+    The priors are the ones the posterior used (``diag["sensor_type_chosen"]``)
+    or, for least squares, the array file's; never fatal: a failure is recorded.
+    """
+    from bayescal.bayes.priors import Priors, priors_for
+    from bayescal.calib.identify import identify_calibration
+
+    chosen = diag.get("sensor_type_chosen") or {}
+    pri = [Priors(**chosen[s.name]["priors"]) if "priors" in chosen.get(s.name, {})
+           else priors_for(s.sensor_type, array.priors, array.path) for s in array.sensors]
+    try:
+        return identify_calibration(x, F, cal, pri, fsrc != "F_ref", array.field.sd_nT, values)
+    except (np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
+        return {"error": f"{type(exc).__name__}: {exc}"}
+
+
 def _calibrate(recording, array, method="bayes", seed=0, progress=False, **bayes_options):
     """Calibrate an array from a recording.
 
@@ -222,6 +240,8 @@ def _calibrate(recording, array, method="bayes", seed=0, progress=False, **bayes
         cal.residuals["tensor_rms_nT_per_m"] = res["tensor_rms_nT_per_m"]
         cal.residuals["tensor_noise_floor_nT_per_m"] = float(op.noise_floor(cal.noise))
         cal.residuals["tensor_method"] = op.method
+    diag["identifiability"] = _identifiability(x, F, cal, array, diag, fsrc,
+                                               post.values if method == "bayes" else None)
     diag.update({"seconds": round(time.perf_counter() - t0, 3), "epochs": int(recording.n),
                  "field_source": fsrc, "coverage": cov})
     if recording.skipped:

@@ -365,3 +365,43 @@ def _quiet_axes(H, L, post_w, params, D, x, F, point, ref):
                                                       else "undetermined"),
                         "singles": singles})
     return out
+
+
+def identify_calibration(x, F, cal, priors, free_field, field_sd=None, values=None):
+    """:func:`identifiability` of a calibration, for ``diagnostics["identifiability"]``.
+
+    Parameters
+    ----------
+    x : ndarray (N, S, 3)
+        The calibration recording's raw readings.
+    F : ndarray (N,)
+    cal : Calibration
+        Its ``offsets``, ``matrices``, ``noise``, ``names`` and ``reference``.
+    priors : list
+        Per sensor, objects with ``offset_sd_nT`` and ``entry_sd()`` (Priors).
+    free_field : bool
+        The total field was a parameter (not recorded per epoch).
+    field_sd : float, optional
+    values : dict, optional
+        Posterior draws (``offset_nT`` (D, S, 3), ``matrix`` (D, S, 3, 3),
+        ``field_total_nT`` (D,)): the posterior sds are then measured.
+
+    Returns
+    -------
+    dict
+        As :func:`identifiability`, JSON-ready.
+    """
+    names = list(cal.names)
+    ref = names.index(cal.reference)
+    params = parameter_names(names, ref, free_field)
+    noise = np.asarray(cal.noise, float)
+    noise = np.where(np.isfinite(noise) & (noise > 0), noise, 1.0)
+    H = fisher_information(x, F, cal.offsets, cal.matrices, noise, ref, free_field)
+    L = prior_sd_vector(params, [p.offset_sd_nT for p in priors],
+                        [p.entry_sd() for p in priors], field_sd)
+    D = None
+    if values is not None and "offset_nT" in values and "matrix" in values:
+        D = draws_matrix(params, np.asarray(values["offset_nT"]), np.asarray(values["matrix"]),
+                         None if not free_field else np.asarray(values.get("field_total_nT")))
+    return identifiability(H, L, params, draws=D, x=x, F=F, point=(cal.offsets, cal.matrices),
+                           ref=ref)
