@@ -217,3 +217,28 @@ def test_survey_with_dipole_has_true_tensor(cross_sim, cross_array):
         np.testing.assert_array_equal(sv.recording.extra[f"{c}_true"], T[:, i, j])
     # the truth is the same calibration as for the sphere recording (same errors)
     np.testing.assert_array_equal(sv.truth.matrices, cross_sim.truth.matrices)
+
+
+def test_draw_errors_from_hardware_ranges_stay_within_them():
+    from bayescal.simulate import HARDWARE_RANGES
+
+    for kind, r in HARDWARE_RANGES.items():
+        errs = draw_errors(6, ref_index=1, sensor_type=kind, noise_nT=None, rng=7, ranges=True)
+        for i, e in enumerate(errs):
+            assert np.all(np.abs(e.scale - 1) <= r.scale)
+            assert np.all(np.abs(e.angles_deg) <= r.nonorth_deg)
+            assert np.all(np.abs(e.soft_iron) <= r.soft_iron) and np.allclose(e.soft_iron,
+                                                                               e.soft_iron.T)
+            assert np.all(np.abs(e.hard_iron_nT) <= r.hard_iron_nT)
+            assert np.all(np.abs(e.bias_nT) <= r.bias_nT)
+            assert r.noise_nT[0] <= e.noise_nT <= r.noise_nT[1]
+            assert (np.all(e.mount_rotvec_deg == 0) if i == 1
+                    else np.all(np.abs(e.mount_rotvec_deg) <= r.misalignment_deg))
+        # not the priors: the offsets use the whole range (uniform), far past 1 prior sd for mems
+        assert max(np.max(np.abs(e.bias_nT)) for e in errs) > 0.5 * r.bias_nT
+
+
+def test_draw_errors_default_is_still_the_prior():
+    a = draw_errors(3, rng=11)
+    b = draw_errors(3, rng=11, ranges=None)
+    assert all(np.array_equal(x.bias_nT, y.bias_nT) for x, y in zip(a, b, strict=True))

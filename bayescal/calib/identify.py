@@ -190,22 +190,23 @@ def _label(p):
     return f"{s} {lab}" if s else lab
 
 
-def _combination_text(coef, params, max_terms=3):
-    """``"s1 offset z - 4.7e+04 nT x s1 matrix zz"``-style text of a linear functional."""
-    order = np.argsort(-np.abs(coef))
-    lead = coef[order[0]]
-    terms = []
-    for j in order[:max_terms]:
-        c = coef[j] / lead
-        if abs(c) * 1.0 < 1e-12 or (terms and abs(coef[j]) < 0.2 * abs(lead)):
-            break
-        terms.append((c, _label(params[j])))
+def _combination_text(coef, weight, params, max_terms=3):
+    """``"s1 offset z + 880 s1 matrix zz"``: a linear functional, leading term 1.
+
+    ``coef`` are the physical coefficients, already scaled so that the leading
+    term's is 1; ``weight`` orders the terms (their share of the prior sd).
+    """
+    order = np.argsort(-np.abs(weight))
     txt = ""
-    for c, lab in terms:
-        sign = "-" if c < 0 else "+"
+    for n, j in enumerate(order[:max_terms]):
+        if n and abs(weight[j]) < 0.2 * abs(weight[order[0]]):
+            break
+        c = coef[j]
         mag = abs(c)
+        lab = _label(params[j])
         part = lab if abs(mag - 1.0) < 1e-9 else f"{mag:.3g} {lab}"
-        txt += (f" {sign} {part}" if txt else (f"-{part}" if c < 0 else part))
+        sign = "-" if c < 0 else "+"
+        txt += f" {sign} {part}" if txt else (f"-{part}" if c < 0 else part)
     return txt
 
 
@@ -293,7 +294,7 @@ def identifiability(H, prior_sd, params, draws=None, x=None, F=None, point=None,
         pred = prior * ratio_pred
         meas = _measured_sd(c, D)
         r = (meas if meas is not None else pred) / prior
-        combos.append({"combination": _combination_text(c, params), "prior_sd": prior,
+        combos.append({"combination": _combination_text(c, c * L, params), "prior_sd": prior,
                        "predicted_sd": float(pred), "posterior_sd": meas, "ratio": float(r),
                        "predicted_ratio": float(ratio_pred), "status": status(r),
                        "parameters": [_label(params[k]) for k in np.argsort(-np.abs(v))[:3]]})

@@ -11,7 +11,8 @@ is absent):
    noise (mean, sd, 90 % HDI; "–" when absent, as for least squares);
 4. the total-field residual against time and as a histogram, raw and calibrated;
 5. convergence: R-hat and ESS per quantity and sensor, trace and rank plots;
-6. a corner plot of one sensor's main parameters from the posterior draws;
+6. a corner plot of one sensor's main parameters from the posterior draws, then what the
+   data determine and the pair plot of the ridge (:mod:`bayescal.report.identify_page`);
 7. the tensor elements over the recording with their calibration bands;
 8. every warning, in plain words.
 
@@ -28,6 +29,7 @@ import numpy as np
 from bayescal.io.draws import draws_from_point, draws_from_posterior
 from bayescal.report import pages as rp
 from bayescal.report.data import report_date
+from bayescal.report.identify_page import identifiability_page
 from bayescal.report.layout import PdfDoc, fixed_date
 
 __all__ = ["write_report"]
@@ -79,6 +81,7 @@ def write_report(path, cal, posterior=None, recording=None, array=None):
         rp.residual_pages(doc, cal, recording)
         rp.convergence_pages(doc, cal, posterior, draws)
         rp.pair_page(doc, cal, draws)
+        identifiability_page(doc, cal, draws)
         rp.tensor_page(doc, cal, draws, recording)
         rp.warnings_page(doc, cal, notes)
     return path

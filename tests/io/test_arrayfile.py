@@ -160,3 +160,14 @@ def test_igrf_total_field_and_its_limits(capsys):
         assert e.value.column == key
     with pytest.raises(InputError, match="outside the IGRF"):
         igrf_total_field(0, 0, 0, "1899-12-31")
+
+
+def test_sensor_type_given_or_defaulted():
+    doc = {"field": {"total_nT": 50000.0},
+           "sensors": [{"name": "a", "position_m": [0, 0, 0]},
+                       {"name": "b", "position_m": [1, 0, 0], "sensor_type": "mems"}]}
+    a = array_from_dict(doc)
+    assert [s.sensor_type_given for s in a.sensors] == [False, True]
+    assert a.sensors[0].sensor_type == "fluxgate"
+    b = array_from_dict({**doc, "sensor_type": "fluxgate"})
+    assert all(s.sensor_type_given for s in b.sensors)
