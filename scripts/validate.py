@@ -326,18 +326,31 @@ def main(argv=None):
     p.add_argument("--max-seconds", type=float, default=60.0)
     p.add_argument("--draws", type=int, default=300, help="posterior draws for the bands")
     p.add_argument("--out", default=str(REPO / "reports"))
+    p.add_argument("--report-from", metavar="JSON",
+                   help="only rewrite the report from a (partial) validation_results.json")
     args = p.parse_args(argv)
     args.argv = argv
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.report_from:
+        saved = json.loads(Path(args.report_from).read_text())
+        args.argv = saved["argv"]
+        results = saved["results"]
+        plot_ranks(results, out)
+        write_report(results, args, out, saved.get("seconds", 0.0))
+        return 0
     regs = regimes(args)
     t0 = time.perf_counter()
     results = []
     total = len(regs) * args.arrays
+    partial = out / "validation_results.json"
     for reg in regs:
         for k in range(args.arrays):
             r = one_case(reg, k, args.seed, args.give_type, args.max_seconds, args.draws)
             results.append(r)
+            partial.write_text(json.dumps({"argv": argv, "partial": True, "results": results,
+                                           "seconds": time.perf_counter() - t0},
+                                          default=float))
             msg = r.get("error") or (
                 f"offsets {_pct(_pool([r], 'offsets'))} matrix {_pct(_pool([r], 'matrix'))} "
                 f"tensor {_pct((r['tensor']['inside'], r['tensor']['total']))} "
@@ -345,8 +358,8 @@ def main(argv=None):
             print(f"[{len(results)}/{total}] {r['regime']} #{k}: {msg} ({r['seconds']:.1f} s)",
                   flush=True)
     seconds = time.perf_counter() - t0
-    (out / "validation_results.json").write_text(json.dumps(
-        {"argv": argv, "results": results}, indent=1, default=float))
+    partial.write_text(json.dumps({"argv": argv, "results": results, "seconds": seconds},
+                                  indent=1, default=float))
     plot_ranks(results, out)
     row = write_report(results, args, out, seconds)
     print(f"all: offsets {_pct(row['offsets'])}, matrix {_pct(row['matrix'])}, tensor "
