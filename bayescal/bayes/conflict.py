@@ -10,7 +10,9 @@ posterior is sampled, :func:`resolve_priors`
    one (:func:`choose_sensor_type`): the log prior density, under each type's
    priors, of the least-squares seed's noise level and, where the data alone
    determine all three, of its offsets (a planar turn leaves the z offset
-   anywhere and the ellipsoid degenerate: then the noise alone decides);
+   anywhere and the ellipsoid degenerate: then the noise alone decides); a
+   raw total field that spreads by more than a fluxgate can (3000 nT) makes
+   it a MEMS whatever the seed says;
 2. checks every determined parameter of the seed against its prior
    (:func:`prior_conflicts`): more than :data:`THRESHOLD_SD` prior sds out is a
    conflict, reported by name with the fix (``sensor_type`` or a ``[priors]``
@@ -38,6 +40,9 @@ __all__ = ["THRESHOLD_SD", "PriorResolution", "choose_sensor_type", "determined_
            "prior_conflicts", "resolve_priors"]
 
 THRESHOLD_SD = 4.0     # a parameter this many prior sds from the prior's centre conflicts
+#: A fluxgate within the hardware ranges (offset <= 450 nT, scale <= 2 %) spreads the raw total
+#: field |x| by at most ~1500 nT over any rotation; twice that is no fluxgate's.
+FLUXGATE_SPREAD_MAX_NT = 3000.0
 DETERMINED_RATIO = 0.5  # an offset is "determined" when its data-alone sd is below this
 #                        fraction of the narrowest type's offset prior sd
 
@@ -98,8 +103,14 @@ def determined_offsets(x, F, ls, ref, limit_nT):
     return out
 
 
-def choose_sensor_type(offsets, noise, determined, overrides=None):
+def choose_sensor_type(offsets, noise, determined, overrides=None, raw_spread_nT=None):
     """The sensor type whose prior makes the seed most probable.
+
+    A sensor whose raw total field ``|x|`` spreads by more than
+    :data:`FLUXGATE_SPREAD_MAX_NT` over the recording is no fluxgate, whatever
+    the seed says (the least-squares ellipsoid degenerates on partial coverage
+    with MEMS-sized noise, and its noise and offsets then mean nothing); in
+    doubt this errs towards the wider prior, which is the safe side.
 
     Parameters
     ----------
@@ -111,6 +122,8 @@ def choose_sensor_type(offsets, noise, determined, overrides=None):
         Offset components the data determine (others are not used).
     overrides : dict, optional
         The array file's ``[priors]``.
+    raw_spread_nT : float, optional
+        The sd of the raw total field ``|x|`` over the recording.
 
     Returns
     -------
@@ -127,6 +140,8 @@ def choose_sensor_type(offsets, noise, determined, overrides=None):
             if determined[a] and np.isfinite(offsets[a]):
                 lp += _lognorm(float(offsets[a]), p.offset_sd_nT)
         scores[t] = float(lp)
+    if raw_spread_nT is not None and raw_spread_nT > FLUXGATE_SPREAD_MAX_NT:
+        return "mems", scores
     return max(scores, key=scores.get), scores
 
 
@@ -260,6 +275,7 @@ def resolve_priors(array, ls, x, F, threshold=THRESHOLD_SD):
     path = getattr(array, "path", None)
     narrowest = min(priors_for(t, overrides, path).offset_sd_nT for t in SENSOR_TYPES)
     det = determined_offsets(x, F, ls, ref, DETERMINED_RATIO * narrowest)
+    spread = np.linalg.norm(np.asarray(x, float), axis=2).std(axis=0)
     priors, chosen, conflicts, warns = [], {}, [], []
     for i, s in enumerate(array.sensors):
         given = getattr(s, "sensor_type_given", True)
@@ -267,9 +283,11 @@ def resolve_priors(array, ls, x, F, threshold=THRESHOLD_SD):
             t = s.sensor_type
             chosen[s.name] = {"sensor_type": t, "source": "array file"}
         else:
-            t, scores = choose_sensor_type(ls.offsets[i], float(ls.noise[i]), det[i], overrides)
+            t, scores = choose_sensor_type(ls.offsets[i], float(ls.noise[i]), det[i], overrides,
+                                           float(spread[i]))
             chosen[s.name] = {"sensor_type": t, "source": "data",
                               "log_density": {k: round(v, 2) for k, v in scores.items()},
+                              "raw_spread_nT": round(float(spread[i]), 1),
                               "offsets_used": ["xyz"[a] for a in range(3) if det[i, a]]}
         p = priors_for(t, overrides, path)
         cs = prior_conflicts(s.name, ls.offsets[i], ls.matrices[i], float(ls.noise[i]), p,

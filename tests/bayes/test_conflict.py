@@ -96,3 +96,12 @@ def test_defaults_contain_the_hardware_ranges():
         assert r.scale <= 2 * p.scale_sd and r.nonorth_deg <= 2 * p.nonorth_sd_deg
         lo, hi = np.log(np.array(r.noise_nT) / p.noise_median_nT) / p.noise_log_sd
         assert -2 <= lo and hi <= 2
+
+
+def test_raw_spread_beyond_any_fluxgate_makes_it_mems():
+    """A degenerate seed (tilt, MEMS noise) says 8 nT of noise; the raw |x| spread overrules."""
+    t, _ = choose_sensor_type(np.array([1.5e5, -1.3e5, -5.6e6]), 8.5, np.zeros(3, bool),
+                              raw_spread_nT=5665.0)
+    assert t == "mems"
+    t, _ = choose_sensor_type(np.array([200.0, 0, 0]), 1.0, np.ones(3, bool), raw_spread_nT=900.0)
+    assert t == "fluxgate"
