@@ -110,6 +110,11 @@ def simulated(case, k, seed):
                z_rms_matrix=float(np.sqrt(np.mean(np.square(zm)))),
                heldout_tmi_rms_nT=_tmi_rms(xh, cal.offsets, cal.matrices, F_true),
                heldout_true_tmi_rms_nT=_tmi_rms(xh, truth.offsets, truth.matrices, F_true),
+               # against the calibration's own total field: the shape error alone (a draw's
+               # matrices scale with its field, which is known only to the field prior's sd)
+               heldout_own_field_tmi_rms_nT=_tmi_rms(xh, cal.offsets, cal.matrices,
+                                                     float(cal.field_total["mean"])),
+               field_error_nT=float(cal.field_total["mean"]) - F_true,
                type_chosen=sorted({v["sensor_type"] for v in
                                    cal.diagnostics["sensor_type_chosen"].values()}),
                prior_conflicts=len(cal.diagnostics["prior_conflicts"]),
