@@ -168,6 +168,8 @@ def main(argv=None):
     p.add_argument("--draws", type=int, default=3, help="hardware draws per simulated case")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-real", action="store_true")
+    p.add_argument("--real", default=str(REPO.parent / "shared" / "data" / "real"),
+                   help="folder of the real recordings (default ../shared/data/real)")
     p.add_argument("--out", default=str(REPO / "reports" / "prior_cases.json"))
     args = p.parse_args(argv)
     res = []
@@ -176,7 +178,7 @@ def main(argv=None):
             r = simulated(case, k, args.seed)
             res.append(r)
             print(json.dumps(r, default=float)[:900], flush=True)
-    root = REPO.parent / "shared" / "data" / "real"
+    root = Path(args.real)
     if not args.no_real and root.is_dir():
         with tempfile.TemporaryDirectory() as work:
             for name, preset, rel in REAL:

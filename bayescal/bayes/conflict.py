@@ -218,6 +218,12 @@ def _fix_text(c, p, sensor_type, overrides):
                                      / q.noise_log_sd) <= THRESHOLD_SD:
             return f'set sensor_type = "{t}" or [priors] noise_median_nT = ' \
                    f'{_nice_up(c["value"]):g}'
+    if c["kind"] == "matrix diagonal" and c.get("units_factor"):
+        f = c["units_factor"]
+        return (f"the readings are {f:.3g}x {'too small' if f > 1 else 'too large'} for the "
+                "field on every axis: check the recording's units (convert --scale-nT, "
+                "[acquisition] scale_nT) or [field] total_nT; or set [priors] scale_sd = "
+                f"{_nice_up(abs(f - 1.0) / 2):g}")
     key = _FIX_KEY[c["kind"]]
     if c["kind"] == "offset":
         val = _nice_up(abs(c["value"]) / 2)
@@ -246,9 +252,13 @@ def _widen(p, conflicts):
             new["offset_sd_nT"] = p.offset_sd_nT * tau
         elif kind == "noise":
             new["noise_log_sd"] = p.noise_log_sd * tau
+        elif kind == "matrix diagonal":
+            # the diagonal's prior sd is sqrt(scale_sd^2 + soft_iron_sd^2) x matrix_sd_scale:
+            # widen the scale alone, the off-diagonal entries keep their prior
+            sd_d = p.entry_sd()[0] * tau / p.matrix_sd_scale
+            new["scale_sd"] = float(np.sqrt(max(sd_d**2 - p.soft_iron_sd**2, p.scale_sd**2)))
         else:
-            new["matrix_sd_scale"] = max(new.get("matrix_sd_scale", 0.0),
-                                         p.matrix_sd_scale * tau)
+            new["matrix_sd_scale"] = p.matrix_sd_scale * tau
     return replace(p, **new), taus
 
 
@@ -292,6 +302,12 @@ def resolve_priors(array, ls, x, F, threshold=THRESHOLD_SD):
         p = priors_for(t, overrides, path)
         cs = prior_conflicts(s.name, ls.offsets[i], ls.matrices[i], float(ls.noise[i]), p,
                              det[i], i == ref, threshold)
+        diag = [c for c in cs if c["kind"] == "matrix diagonal"]
+        if len(diag) == 3:
+            v = np.array([c["value"] for c in diag])
+            if np.all(v > 0) and v.max() / v.min() < 3.0:      # ~one factor on every axis
+                for c in diag:
+                    c["units_factor"] = float(np.exp(np.mean(np.log(v))))
         if cs:
             p2, taus = _widen(p, cs)
             for c in cs:
