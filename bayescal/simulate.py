@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from bayescal.bayes.priors import priors_for
+from bayescal.bayes.priors import Priors, priors_for
 from bayescal.calib.geometry import c_no, rotation_matrix, split_rotation_upper
 from bayescal.calib.result import Calibration
 from bayescal.errors import InputError
@@ -24,6 +24,7 @@ from bayescal.io.recording import Recording
 
 __all__ = [
     "ATTITUDES",
+    "GOOD_BUILD",
     "HARDWARE_RANGES",
     "HardwareRanges",
     "SensorErrors",
@@ -119,6 +120,17 @@ HARDWARE_RANGES = {
 }
 
 
+#: The errors :func:`draw_errors` draws by default (normal, per sensor type): a good build,
+#: the sizes of the earlier default priors. Deliberately not the model's priors (which are
+#: wider, to contain real hardware) and not the hardware ranges (``ranges=``).
+GOOD_BUILD = {
+    "fluxgate": Priors(offset_sd_nT=100.0, scale_sd=0.01, nonorth_sd_deg=0.2, soft_iron_sd=1e-3,
+                       misalignment_sd_deg=0.5, noise_median_nT=1.0),
+    "mems": Priors(offset_sd_nT=5000.0, scale_sd=0.05, nonorth_sd_deg=1.0, soft_iron_sd=0.02,
+                   misalignment_sd_deg=2.0, noise_median_nT=100.0),
+}
+
+
 def _draw_from_ranges(n_sensors, ref_index, r, noise_nT, rng):
     """Errors drawn uniformly within the hardware ranges ``r``."""
     u = lambda h, size: rng.uniform(-h, h, size)  # noqa: E731
@@ -144,7 +156,7 @@ def _draw_from_ranges(n_sensors, ref_index, r, noise_nT, rng):
 
 def draw_errors(n_sensors, ref_index=0, sensor_type="fluxgate", priors=None, noise_nT=1.0,
                 rng=None, ranges=None):
-    """Draw every sensor's errors from the prior, or from hardware ranges.
+    """Draw every sensor's errors: a good build, given priors, or hardware ranges.
 
     The reference sensor has no mounting rotation: its frame defines the platform's.
 
@@ -154,7 +166,7 @@ def draw_errors(n_sensors, ref_index=0, sensor_type="fluxgate", priors=None, noi
     sensor_type : str
         Chooses the default priors (and the default ranges, see ``ranges``).
     priors : Priors, optional
-        Draw from these (normal) priors; the sensor type's defaults when None.
+        Draw from these normals; :data:`GOOD_BUILD` of the sensor type when None.
     noise_nT : float or sequence of float or None
         Noise sd per sensor; None with ``ranges`` draws it from the ranges.
     rng : seed or Generator
@@ -179,7 +191,7 @@ def draw_errors(n_sensors, ref_index=0, sensor_type="fluxgate", priors=None, noi
                 raise InputError(f"unknown hardware ranges {ranges!r} "
                                  f"(one of {', '.join(HARDWARE_RANGES)})") from None
         return _draw_from_ranges(n_sensors, ref_index, ranges, noise_nT, rng)
-    p = priors or priors_for(sensor_type)
+    p = priors or GOOD_BUILD.get(sensor_type) or priors_for(sensor_type)
     noise = np.broadcast_to(np.asarray(1.0 if noise_nT is None else noise_nT, float),
                             (n_sensors,))
     out = []
@@ -297,7 +309,8 @@ def simulate(array, n=3000, noise_nT=1.0, attitudes="sphere", seed=0, errors=Non
     seed : int
         Seed of everything random.
     errors : list of SensorErrors or None
-        The sensors' errors; drawn from the prior when None.
+        The sensors' errors; when None, drawn as :func:`draw_errors` does (a good build, the
+        array file's [priors] when given, or ``ranges``).
     drift_nT : float
         Amplitude of a diurnal-like drift of the total field; when nonzero the
         recording has an ``F_ref`` column (the drifting field plus
@@ -325,7 +338,8 @@ def simulate(array, n=3000, noise_nT=1.0, attitudes="sphere", seed=0, errors=Non
     S = len(array.sensors)
     ref = array.ref_index
     if errors is None:
-        p = priors_for(array.sensor_type, array.priors, array.path)
+        # a good build by default; the array file's [priors] when it gives some
+        p = priors_for(array.sensor_type, array.priors, array.path) if array.priors else None
         errors = draw_errors(S, ref, array.sensor_type, p, noise_nT, rng, ranges=ranges)
     elif len(errors) != S:
         raise InputError(f"{len(errors)} sensor error sets for {S} sensors")

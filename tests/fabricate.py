@@ -34,7 +34,6 @@ from functools import cached_property
 
 import numpy as np
 
-from bayescal.bayes.priors import Priors
 from bayescal.cli import main
 from bayescal.io.arrayfile import read_array
 from bayescal.io.calibfile import read_calibration, write_calibration
@@ -49,16 +48,11 @@ RING = os.path.join(ROOT, "data", "ring8.toml")
 
 HARDWARE_SEED = 123
 EPOCHS = 1500
-#: A good build of fluxgates (the sizes of data/acceptance-spec.toml's comment), fixed here so
-#: the fixtures' hardware does not move with the default priors.
-GOOD_BUILD = Priors(offset_sd_nT=100.0, scale_sd=0.01, nonorth_sd_deg=0.2, soft_iron_sd=1e-3,
-                    misalignment_sd_deg=0.5, noise_median_nT=1.0, matrix_sd_scale=3.0)
 
 
 def hardware(array, seed=HARDWARE_SEED, noise_nT=1.0):
-    """One simulated build's sensor errors (drawn with the sizes of :data:`GOOD_BUILD`)."""
-    return draw_errors(len(array.sensors), array.ref_index, "fluxgate", priors=GOOD_BUILD,
-                       noise_nT=noise_nT,
+    """One simulated build's sensor errors (drawn from the fluxgate prior)."""
+    return draw_errors(len(array.sensors), array.ref_index, "fluxgate", noise_nT=noise_nT,
                        rng=seed)
 
 

@@ -7,9 +7,10 @@ off orthogonal, ~1 % soft iron and ~0.5-1 deg mounting misalignment; a MEMS
 (AMR) sensor on a board, such as the HMC5883L or QMC5883L, has offsets of
 tens of thousands of nT, scale errors of ~5 % and noise of hundreds of nT.
 
-The simulator does NOT draw from these priors by default in honesty studies:
-it has its own table of hardware ranges (:data:`bayescal.simulate.HARDWARE_RANGES`),
-so that a study checks the calibration against hardware, not against what the
+The simulator does NOT draw from these priors: by default it draws a good
+build (:data:`bayescal.simulate.GOOD_BUILD`), and for honesty studies from its
+own table of hardware ranges (:data:`bayescal.simulate.HARDWARE_RANGES`), so
+that a study checks the calibration against hardware, not against what the
 model assumes. Every value can be overridden in the array file's ``[priors]``
 table, e.g.::
 
