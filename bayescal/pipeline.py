@@ -179,6 +179,33 @@ def calibrate(recording, array, method="bayes", seed=0, progress=False, static=N
     return CalibrationRun(cal, posterior)
 
 
+def _posterior_priors(array, diag):
+    """Each sensor's priors as the posterior used them (``diag["sensor_type_chosen"]``).
+
+    For least squares, or a sensor the engine did not record, the array file's.
+    """
+    from bayescal.bayes.priors import Priors, priors_for
+
+    chosen = diag.get("sensor_type_chosen") or {}
+    return [Priors(**chosen[s.name]["priors"]) if "priors" in chosen.get(s.name, {})
+            else priors_for(s.sensor_type, array.priors, array.path) for s in array.sensors]
+
+
+def _identifiability(x, F, cal, array, diag, fsrc, values):
+    """What the data determine (:func:`bayescal.calib.identify.identify_calibration`).
+
+    The priors are the ones the posterior used (``diag["sensor_type_chosen"]``)
+    or, for least squares, the array file's; never fatal: a failure is recorded.
+    """
+    from bayescal.calib.identify import identify_calibration
+
+    pri = _posterior_priors(array, diag)
+    try:
+        return identify_calibration(x, F, cal, pri, fsrc != "F_ref", array.field.sd_nT, values)
+    except (np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
+        return {"error": f"{type(exc).__name__}: {exc}"}
+
+
 def _select_models(models, n_sensors, n_epochs):
     """Whether to choose the sensors' models by PSIS-LOO (``models``: auto, select or base)."""
     if models not in ("auto", "select", "base"):
@@ -192,9 +219,8 @@ def _richer_models(recording, array, F, fsrc, ls, seed, cal, diag, warns, values
                    log_prob):
     """Choose each sensor's model; a one-sensor array reports the chosen model's posterior."""
     from bayescal.bayes.choose import choose_models
-    from bayescal.bayes.priors import priors_for
 
-    pri = [priors_for(s.sensor_type, array.priors, array.path) for s in array.sensors]
+    pri = _posterior_priors(array, diag)
     choice = choose_models(recording, array, pri, F, fsrc == "F_ref", ls.offsets, ls.uppers,
                            ls.noise, seed=seed)
     diag["model_selection"] = choice.diagnostics
@@ -278,6 +304,8 @@ def _calibrate(recording, array, method="bayes", seed=0, progress=False, models=
         cal.residuals["tensor_rms_nT_per_m"] = res["tensor_rms_nT_per_m"]
         cal.residuals["tensor_noise_floor_nT_per_m"] = float(op.noise_floor(cal.noise))
         cal.residuals["tensor_method"] = op.method
+    diag["identifiability"] = _identifiability(x, F, cal, array, diag, fsrc,
+                                               post.values if method == "bayes" else None)
     diag.update({"seconds": round(time.perf_counter() - t0, 3), "epochs": int(recording.n),
                  "field_source": fsrc, "coverage": cov})
     if recording.skipped:

@@ -13,7 +13,8 @@ is absent):
    then the model checks (:mod:`bayescal.report.checkpages`): posterior predictive
    checks of the residual, a map of it over field direction, held-out validation;
 5. convergence: R-hat and ESS per quantity and sensor, trace and rank plots;
-6. a corner plot of one sensor's main parameters from the posterior draws;
+6. a corner plot of one sensor's main parameters from the posterior draws, then what the
+   data determine and the pair plot of the ridge (:mod:`bayescal.report.identify_page`);
 7. the tensor elements over the recording with their calibration bands (only for
    an array that has a tensor);
 8. every warning, in plain words.
@@ -32,6 +33,7 @@ from bayescal.io.draws import draws_from_point, draws_from_posterior
 from bayescal.report import pages as rp
 from bayescal.report.checkpages import model_check_page
 from bayescal.report.data import report_date
+from bayescal.report.identify_page import identifiability_page
 from bayescal.report.layout import PdfDoc, fixed_date
 
 __all__ = ["write_report"]
@@ -89,6 +91,7 @@ def write_report(path, cal, posterior=None, recording=None, array=None):
         model_check_page(doc, cal)
         rp.convergence_pages(doc, cal, posterior, draws, table=table)
         rp.pair_page(doc, cal, draws)
+        identifiability_page(doc, cal, draws)
         rp.tensor_page(doc, cal, draws, recording)
         rp.warnings_page(doc, cal, notes)
     return path

@@ -402,8 +402,9 @@ def test_real_hmc5883l_noise_vs_static(real_data, tmp_path, capsys):
                 "-o", str(st), "--preset", "hmc5883l"]) == 0
     out = tmp_path / "out"
     capsys.readouterr()
+    # the seed paper's model here (--models base); the richer models are tested below
     rc = cli(["calibrate", str(fs), "--array", str(arr), "-o", str(out), "--no-report",
-              "--static", str(st)])
+              "--static", str(st), "--models", "base"])
     err = capsys.readouterr().err
     assert rc == 0, err
     js = json.loads((out / "calibration.json").read_text())
@@ -450,3 +451,27 @@ def test_robust_weights_family_wise_on_clean_epochs():
     e2[7] = 400.0
     w = robust_weights(e2, 12)
     assert w[7] < 0.1 and np.sum(w < 1.0) == 1
+
+
+def test_real_hmc5883l_richer_model_explains_part_of_the_misfit(real_data, tmp_path, capsys):
+    """PSIS-LOO prefers a richer model on the real HMC5883L: less noise left, never below rest."""
+    src = real_data / "hmc5883l_sensor_fusion"
+    fs, st, arr = tmp_path / "fs.csv", tmp_path / "static.csv", tmp_path / "hmc.toml"
+    assert cli(["convert", str(src / "full-sphere_hmc5883l_mag.csv"), "-o", str(fs),
+                "--preset", "hmc5883l", "--array-out", str(arr)]) == 0
+    assert cli(["convert", str(src / "unmoved-with-x-pointing-forward-10min_hmc5883l_mag.csv"),
+                "-o", str(st), "--preset", "hmc5883l"]) == 0
+    out = tmp_path / "out"
+    rc = cli(["calibrate", str(fs), "--array", str(arr), "-o", str(out), "--no-report",
+              "--static", str(st)])
+    err = capsys.readouterr().err
+    assert rc in (0, 3), err
+    js = json.loads((out / "calibration.json").read_text())
+    sel = js["diagnostics"]["model_selection"]["s1"]
+    assert sel["chosen"] != "base"
+    base = next(r for r in sel["table"] if r["model"] == "base")
+    assert -base["delta"] > 4 * base["delta_se"]
+    noise = js["sensors"]["s1"]["noise_nT"]["mean"]
+    at_rest = js["diagnostics"]["noise_vs_static"]["s1"]["at_rest_nT"]
+    assert at_rest < noise < base["noise_nT"][0]
+    assert any(f"prefer the model '{sel['chosen']}'" in w for w in js["warnings"])
