@@ -42,7 +42,6 @@ from importlib.resources import as_file, files
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from bayescal.bayes.priors import priors_for
 from bayescal.io.arrayfile import read_array
 from bayescal.simulate import attitude_sequence, draw_errors
 
@@ -101,8 +100,8 @@ def simulate_readings(array, n, rate=100.0, seed=0, attitudes="smooth", noise_nT
     """Raw readings of every sensor, shape (n, S, 3), from the simulator's sensor model."""
     rng = np.random.default_rng(seed)
     S = len(array.sensors)
-    p = priors_for(array.sensor_type, array.priors, array.path)
-    errors = draw_errors(S, array.ref_index, array.sensor_type, p, noise_nT, rng)
+    # a good build of the array's sensor type (the simulator's default draw)
+    errors = draw_errors(S, array.ref_index, array.sensor_type, None, noise_nT, rng)
     if attitudes == "smooth":
         Q = smooth_attitudes(n, rate, rng)
     else:
@@ -163,8 +162,8 @@ class TurningArray:
         arr = load_array(array)
         self.array = arr
         self.rng = np.random.default_rng(seed)
-        p = priors_for(arr.sensor_type, arr.priors, arr.path)
-        errors = draw_errors(len(arr.sensors), arr.ref_index, arr.sensor_type, p, noise_nT,
+        # a good build, drawn as simulate_readings draws it (the simulator's default)
+        errors = draw_errors(len(arr.sensors), arr.ref_index, arr.sensor_type, None, noise_nT,
                              self.rng)
         self.errors = errors
         self.C = np.array([e.matrix() for e in errors])

@@ -174,7 +174,10 @@ def forecast_spec(post, spec, names, seed=0, draws=1000):
     """
     rng = np.random.default_rng(seed)
     S = post.mean.shape[0]
-    L = np.linalg.cholesky(post.cov + 1e-30 * np.eye(9))
+    # a symmetric square root, robust where the covariance is only semi-definite
+    # (a planar turn leaves directions the prior alone bounds, at rounding level)
+    w, V = np.linalg.eigh(0.5 * (post.cov + np.swapaxes(post.cov, -1, -2)))
+    L = V * np.sqrt(np.clip(w, 0.0, None))[..., None, :]
     p = post.mean[:, None, :] + np.einsum("sij,sdj->sdi", L, rng.normal(size=(S, draws, 9)))
     U = np.zeros((S, draws, 3, 3))
     U[..., _IU[0], _IU[1]] = p[..., 3:]
