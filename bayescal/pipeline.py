@@ -18,12 +18,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from bayescal.calib.result import Calibration
+from bayescal.calib.sanity import UNROTATED_DEG, rotation_spread, units_check
 from bayescal.calib.tensor import tensor_operator_or_none
 from bayescal.calib.twostage import calibrate_ls, coverage_warnings, residuals
 from bayescal.errors import InputError
+from bayescal.io.runid import new_run_id
 
-__all__ = ["CalibrationRun", "calibrate", "field_for", "misfit_warnings", "single_thread_blas",
-           "static_noise"]
+__all__ = ["CalibrationRun", "calibrate", "field_for", "input_checks", "misfit_warnings",
+           "single_thread_blas", "static_noise"]
 
 MISFIT_RATIO = 1.5   # posterior noise above this many times the static noise is a misfit
 
@@ -142,6 +144,62 @@ def misfit_warnings(cal, static_sd):
     return at_rest, warns
 
 
+def _site_field(array):
+    """The array's site field (its value or the IGRF) and its name, or (None, "")."""
+    try:
+        v = float(array.field.total())
+    except Exception:  # an IGRF that cannot be evaluated is reported where it is used
+        return None, ""
+    return v, ("the array's [field] total_nT" if array.field.total_nT is not None
+               else "the IGRF at the array's place and date")
+
+
+def input_checks(recording, array, x, F, fsrc):
+    """Refuse inputs that make no sense; return the warnings for doubtful ones.
+
+    Checks the units of every sensor and of ``F_ref`` against the array's
+    site field (value or IGRF) with :func:`bayescal.calib.sanity.units_check`,
+    and that the array turned at all (:func:`bayescal.calib.sanity.rotation_spread`).
+
+    Raises
+    ------
+    InputError
+        Naming the recording (and, for an array that never turned, its lines).
+    """
+    where = getattr(recording, "path", None)
+    site, site_what = _site_field(array)
+    warns = []
+    expected = site if site is not None else float(np.median(F))
+    what_exp = site_what if site is not None else "F_ref"
+    found = []
+    if fsrc == "F_ref" and site is not None:
+        found.append(units_check(F, site, "F_ref", expected_what=site_what))
+    if fsrc == "F_ref" and (found[-1:] == [None] or site is None):
+        expected, what_exp = float(np.median(F)), "F_ref"
+    for i, s in enumerate(array.names):
+        found.append(units_check(np.linalg.norm(x[:, i], axis=1), expected, f"sensor {s}",
+                                 expected_what=what_exp))
+    for f in found:
+        if f is None:
+            continue
+        if f.level == "refuse":
+            raise InputError(f"{f.message} Refusing to calibrate.", where)
+        warns.append(f"units: {f.message}")
+    spread = rotation_spread(x, float(np.median(F)))
+    turned = spread.max(axis=1)
+    if turned.max() < UNROTATED_DEG:
+        lines = getattr(recording, "lines", None)
+        span = (f" (lines {int(lines[0])}-{int(lines[-1])})" if lines is not None and len(lines)
+                else "")
+        s = array.names[int(np.argmax(turned))]
+        raise InputError(f"the array never turned: the field direction of every sensor varies by "
+                         f"at most {turned.max():.2g} deg rms (sensor {s}) over the recording"
+                         f"{span}; a calibration needs the array turned through many attitudes",
+                         where, None if lines is None or not len(lines) else int(lines[0]),
+                         f"{s}_x..{s}_z")
+    return warns
+
+
 def calibrate(recording, array, method="bayes", seed=0, progress=False, static=None,
               **bayes_options):
     """Calibrate an array from a recording (see :func:`_calibrate`).
@@ -152,8 +210,12 @@ def calibrate(recording, array, method="bayes", seed=0, progress=False, static=N
     the calibration's noise; a calibration that leaves more than
     :data:`MISFIT_RATIO` times the noise at rest gets a ``misfit`` warning.
     """
+    run_id = new_run_id()
     with single_thread_blas():
         cal, posterior = _calibrate(recording, array, method, seed, progress, **bayes_options)
+        cal.extra["run_id"] = run_id
+        if posterior is not None:
+            posterior["posterior"].attrs["run_id"] = run_id
         if static is not None:
             sd = static_noise(static, array.names, getattr(static, "path", None))
             at_rest, warns = misfit_warnings(cal, sd)
@@ -194,9 +256,11 @@ def _calibrate(recording, array, method="bayes", seed=0, progress=False, **bayes
     names = array.names
     x = recording.stacked(names)
     F, fsrc = field_for(recording, array)
+    sense = input_checks(recording, array, x, F, fsrc)
     ref = array.ref_index
     ls = calibrate_ls(x, F, ref, names)
-    cov, warns = coverage_warnings(x, ls.offsets, ls.uppers, names)
+    cov, warns = coverage_warnings(x, ls.offsets, ls.uppers, names, F=F)
+    warns = [*sense, *warns]
     op, _ = tensor_operator_or_none(array.positions)
     posterior = None
     if method == "ls":

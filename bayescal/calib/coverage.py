@@ -34,6 +34,8 @@ N_CELLS = N_BANDS * N_SECTORS
 PARAMETER_NAMES = ("offset_x", "offset_y", "offset_z", "scale_x", "nonorth_phi", "nonorth_theta",
                    "scale_y", "nonorth_psi", "scale_z")
 _TRIU = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]
+#: The raw readings must turn at least this much (rms deg, largest axis) to define the ellipsoid.
+MIN_TURN_DEG = 10.0
 POOR = 3.0  # a parameter is poorly determined when its sd is this many times the full-sphere one
 
 
@@ -141,18 +143,37 @@ def parameter_inflation(u):
     return np.where(undetermined, np.inf, np.sqrt(var / ref))
 
 
-def coverage_report(u):
+def coverage_report(u, turn_deg=None, raw_u=None):
     """Coverage diagnostics of one sensor's unit field directions, as a JSON-able dict.
 
     Keys: ``fraction``, ``spread`` (eigenvalues), ``missing_directions``,
     ``inflation`` (per parameter name; None for undetermined), ``poorly_determined``
     (names with inflation above :data:`POOR`) and ``adequate`` (bool).
+
+    ``u`` are directions through a fitted calibration. When the readings
+    hardly turned, the fit has made a sphere of their noise and ``u`` covers
+    it all: so ``turn_deg`` (the raw readings' rms turn per axis, from
+    :func:`bayescal.calib.sanity.rotation_spread`) below :data:`MIN_TURN_DEG`
+    on its largest axis makes the coverage "not adequate", with the fraction
+    and missing directions of the raw directions ``raw_u``, and the key
+    ``turn_deg`` is added.
     """
     infl = parameter_inflation(u)
     frac = coverage_fraction(u)
     spread = direction_spread(u)
     poor = [n for n, x in zip(PARAMETER_NAMES, infl, strict=True) if not x <= POOR]
-    return {
+    if turn_deg is not None and float(np.max(turn_deg)) < MIN_TURN_DEG:
+        raw = u if raw_u is None else np.asarray(raw_u, float)
+        return {
+            "fraction": round(coverage_fraction(raw), 4),
+            "spread": [round(float(s), 4) for s in direction_spread(raw)],
+            "missing_directions": missing_directions(raw),
+            "inflation": {n: None for n in PARAMETER_NAMES},
+            "poorly_determined": list(PARAMETER_NAMES),
+            "adequate": False,
+            "turn_deg": [round(float(t), 4) for t in turn_deg],
+        }
+    out = {
         "fraction": round(frac, 4),
         "spread": [round(float(s), 4) for s in spread],
         "missing_directions": missing_directions(u),
@@ -161,3 +182,6 @@ def coverage_report(u):
         "poorly_determined": poor,
         "adequate": not poor,
     }
+    if turn_deg is not None:
+        out["turn_deg"] = [round(float(t), 4) for t in turn_deg]
+    return out

@@ -89,6 +89,12 @@ class Calibration:
         return self.diagnostics.get("method", "ls")
 
     @property
+    def run_id(self):
+        """The id of the calibrate run that made it (``extra["run_id"]``), or None."""
+        v = self.extra.get("run_id")
+        return None if v is None else str(v)
+
+    @property
     def converged(self):
         """False only when a posterior was sampled and did not converge."""
         return bool(self.diagnostics.get("converged", True))

@@ -97,12 +97,24 @@ def residuals(readings, offsets, matrices, F, positions=None, tensor_op=None):
     return out
 
 
-def coverage_warnings(readings, offsets, uppers, names):
-    """Per-sensor coverage diagnostics and the warnings they call for."""
+def coverage_warnings(readings, offsets, uppers, names, F=None):
+    """Per-sensor coverage diagnostics and the warnings they call for.
+
+    With ``F`` (the total field, nT), the raw readings' turn
+    (:func:`bayescal.calib.sanity.rotation_spread`) is part of the verdict: an
+    ellipsoid fitted to readings that hardly turned fits their noise, and its
+    directions alone would look like a full sphere.
+    """
+    from bayescal.calib.sanity import rotation_spread
+
     reports, warns = {}, []
+    turn = None
+    if F is not None:
+        turn = rotation_spread(readings, float(np.median(np.asarray(F, float))))
     for i, s in enumerate(names):
         u = unit(np.einsum("ij,nj->ni", uppers[i], readings[:, i] - offsets[i]))
-        rep = coverage_report(u)
+        rep = coverage_report(u, None if turn is None else turn[i],
+                              unit(readings[:, i]))
         reports[s] = rep
         if not rep["adequate"]:
             warns.append(

@@ -13,10 +13,13 @@ import numpy as np
 
 from bayescal.calib.result import QUANTITIES, Calibration
 from bayescal.errors import InputError
+from bayescal.io.outdir import atomic_write_text, settle
 
 __all__ = ["FORMAT", "read_calibration", "write_calibration"]
 
 FORMAT = "bayescal-calibration/1"
+#: A matrix whose smallest singular value is below this fraction of its largest is refused.
+MIN_CONDITION = 1e-6
 
 
 def _jsonable(v):
@@ -43,7 +46,8 @@ def write_calibration(cal, path):
     """Write a :class:`Calibration` as ``bayescal-calibration/1`` JSON.
 
     Floats are written exactly (``repr``), NaN as ``null``; the file is
-    written to ``PATH.tmp`` and renamed, so it is never half written.
+    written under a temporary name and renamed (:func:`bayescal.io.outdir.atomic_path`),
+    so it is never half written.
     """
     doc = {
         "format": FORMAT,
@@ -60,17 +64,8 @@ def write_calibration(cal, path):
         entry = {q: _jsonable(cal.sensors[s][q]) for q in QUANTITIES if q in cal.sensors[s]}
         entry["position_m"] = _jsonable(cal.positions[i])
         doc["sensors"][s] = entry
-    path = os.fspath(path)
-    tmp = f"{path}.tmp"
-    try:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            json.dump(doc, fh, indent=1, allow_nan=False)
-            fh.write("\n")
-        os.replace(tmp, path)
-    except OSError as exc:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise InputError(f"cannot write: {exc.strerror or exc}", path) from None
+    text = json.dumps(doc, indent=1, allow_nan=False) + "\n"
+    atomic_write_text(path, text)
 
 
 _KNOWN_TOP = {"format", "array", "reference", "field_total_nT", "sensors", "residuals",
@@ -117,11 +112,13 @@ def read_calibration(path):
     ------
     InputError
         When the file is missing, not JSON (with its line and column), not
-        ``bayescal-calibration/1``, or a quantity has the wrong shape.
+        ``bayescal-calibration/1`` (an unknown version is named), a quantity
+        has the wrong shape, or a matrix is zero or singular.
     """
     from bayescal.io.recording import read_text
 
     path = os.fspath(path)
+    settle(path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path)))
     if os.path.isdir(path):
         path = os.path.join(path, "calibration.json")
         if not os.path.exists(path):
@@ -136,6 +133,9 @@ def read_calibration(path):
         raise InputError("not valid JSON: nested too deeply", path) from None
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         got = doc.get("format") if isinstance(doc, dict) else None
+        if isinstance(got, str) and got.startswith("bayescal-calibration/"):
+            raise InputError(f"calibration format version {got.split('/', 1)[1]!r} is not known "
+                             f"to this bayescal (it reads {FORMAT!r}); upgrade bayescal", path)
         raise InputError(f"not a calibration file: format is {got!r}, expected {FORMAT!r}", path)
     sensors = doc.get("sensors")
     if not isinstance(sensors, dict) or not sensors:
@@ -156,6 +156,13 @@ def read_calibration(path):
                 raise InputError(f"sensor {s!r} {q} mean must be finite numbers", path)
     offsets = np.array([quant[s]["offset_nT"]["mean"] for s in names])
     matrices = np.array([quant[s]["matrix"]["mean"] for s in names])
+    for s, m in zip(names, matrices, strict=True):
+        sv = np.linalg.svd(m, compute_uv=False)
+        if not sv[0] > 0 or sv[-1] < MIN_CONDITION * sv[0]:
+            kind = "zero" if not sv[0] > 0 else "singular"
+            raise InputError(f"sensor {s!r} matrix mean is {kind}"
+                             f" (singular values {', '.join(f'{v:.3g}' for v in sv)}): not a "
+                             "correction a sensor can have", path)
     positions = np.array([_arr(sensors[s].get("position_m", [0, 0, 0]), (3,),
                                f"sensor {s!r} position_m", path) for s in names])
     reference = doc.get("reference")

@@ -62,10 +62,11 @@ def posterior_tree(values, chains, names, log_prob, attrs):
 
 
 def write_posterior(tree, path):
-    """Write an ArviZ DataTree to netCDF (``arviz.from_netcdf`` opens it)."""
-    tmp = f"{path}.tmp"
-    tree.to_netcdf(tmp, engine="h5netcdf")
-    os.replace(tmp, path)
+    """Write an ArviZ DataTree to netCDF (``arviz.from_netcdf`` opens it), atomically."""
+    from bayescal.io.outdir import atomic_path
+
+    with atomic_path(path) as tmp:
+        tree.to_netcdf(tmp, engine="h5netcdf")
 
 
 def read_posterior(path):

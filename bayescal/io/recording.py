@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bayescal.errors import InputError
+from bayescal.io.plausible import check_version, implausible
 
 __all__ = [
     "FORMAT_KEY",
@@ -74,6 +75,8 @@ class Recording:
         Where it was read from, for messages.
     skipped : list of (int, str)
         Lines skipped by ``skip_bad=True`` with the reason, in line order.
+    lines : ndarray of int (N,) or None
+        The file line of every epoch (for messages), when read from a file.
     """
 
     t: np.ndarray
@@ -83,6 +86,7 @@ class Recording:
     extra: dict = field(default_factory=dict)
     path: str | None = None
     skipped: list = field(default_factory=list)
+    lines: np.ndarray | None = None
 
     @property
     def sensor_names(self):
@@ -114,6 +118,7 @@ class Recording:
             extra={k: v[index] for k, v in self.extra.items()},
             path=self.path,
             skipped=list(self.skipped),
+            lines=None if self.lines is None else self.lines[index],
         )
 
     def skip_summary(self):
@@ -442,6 +447,7 @@ def read_recording(path, sensors=None, skip_bad=False, min_rows=MIN_ROWS):
     path = os.fspath(path)
     text = read_text(path, "a CSV recording")
     metadata, header, header_line, body = _split_preamble(text, path)
+    check_version(metadata, text, header_line, path)
     _check_header(header, header_line, path)
     sensors = _find_sensors(header, sensors, header_line, path)
     data, lines, skipped = parse_table(body, header_line + 1, header, path, skip_bad=skip_bad)
@@ -464,6 +470,9 @@ def read_recording(path, sensors=None, skip_bad=False, min_rows=MIN_ROWS):
             return f"saturated ({data[r, j]:g}, limit {sat:g} nT)", _col(j, header[j])
 
         data, lines = _drop(bad, why_sat, data, lines, skipped, path, skip_bad)
+    big, why_big = implausible(data, sensor_j + [jcol[c] for c in ("F_ref",) if c in jcol],
+                               header)
+    data, lines = _drop(big, why_big, data, lines, skipped, path, skip_bad)
     if "F_ref" in jcol:
         jf = jcol["F_ref"]
         data, lines = _drop(data[:, jf] <= 0,
@@ -496,7 +505,7 @@ def read_recording(path, sensors=None, skip_bad=False, min_rows=MIN_ROWS):
     extra = {c: col[c] for c in header if c not in used}
     skipped.sort()
     return Recording(t=t, fields=fields, f_ref=col.get("F_ref"), metadata=metadata,
-                     extra=extra, path=path, skipped=skipped)
+                     extra=extra, path=path, skipped=skipped, lines=lines)
 
 
 # ---------------------------------------------------------------- writing
@@ -600,8 +609,9 @@ def write_recording(rec, path, precision=None):
     Notes
     -----
     Metadata lines come first (``# bayescal-recording: 1``, then
-    ``rec.metadata`` in order). The file is written to ``PATH.tmp`` and then
-    renamed, so a failure never leaves half a recording under ``path``.
+    ``rec.metadata`` in order). The file is written under a temporary name and
+    renamed (:func:`bayescal.io.outdir.atomic_path`), so a failure or an
+    interrupt never leaves half a recording under ``path``.
     """
     path = os.fspath(path)
     cols, arrays = _columns_of(rec)
@@ -613,13 +623,8 @@ def write_recording(rec, path, precision=None):
                          "a recording holds finite numbers only", path)
     formats = [_column_format(data[:, j], None if j == 0 else precision)
                for j in range(len(cols))]
-    tmp = f"{path}.tmp"
-    try:
-        with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(header_lines(rec.metadata, cols))
-            fh.write(format_rows(data, formats))
-        os.replace(tmp, path)
-    except OSError as exc:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise InputError(f"cannot write: {exc.strerror or exc}", path) from None
+    from bayescal.io.outdir import atomic_path
+
+    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8", newline="\n") as fh:
+        fh.write(header_lines(rec.metadata, cols))
+        fh.write(format_rows(data, formats))
