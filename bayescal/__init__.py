@@ -13,6 +13,8 @@ Everything else is reachable through the sub-packages: :mod:`bayescal.io`
 engine), :mod:`bayescal.report`, :mod:`bayescal.qa`, :mod:`bayescal.acquire`.
 """
 
+# first: when this is the command line, an interrupt from here on is one line and 130/143
+from bayescal import _signals  # noqa: F401  (installs on import, see bayescal._signals)
 from bayescal._version import __version__
 from bayescal.calib.propagate import propagate
 from bayescal.calib.result import Calibration

@@ -14,8 +14,9 @@ import importlib
 import os
 import sys
 
+from bayescal import _signals
 from bayescal._version import __version__
-from bayescal.errors import BayescalError
+from bayescal.errors import BayescalError, Terminated
 
 __all__ = ["INTERNAL_ERROR", "main"]
 
@@ -56,26 +57,52 @@ def build_parser():
 
 
 def main(argv=None):
-    """Run the command line; return the exit status."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    """Run the command line; return the exit status.
+
+    From the first line on, SIGINT ends it with one line and status 130,
+    SIGTERM with 143 (after clean-up: no temporary file is left, an output
+    folder keeps its old complete set); running out of memory or an
+    unwritable path is status 2.
+    """
+    old = _signals.install()
+    verb = "bayescal"
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        verb = f"bayescal {args.verb}"
         return int(args._run(args) or 0)
     except BayescalError as exc:
         msg = str(exc).replace("\n", " ")
-        sys.stderr.write(f"bayescal {args.verb}: error: {msg}\n")
+        sys.stderr.write(f"{verb}: error: {msg}\n")
         return exc.exit_code
     except KeyboardInterrupt:
-        sys.stderr.write(f"bayescal {args.verb}: interrupted\n")
+        sys.stderr.write(f"{verb}: interrupted (Ctrl-C)\n")
         return 130
+    except Terminated:
+        sys.stderr.write(f"{verb}: terminated (SIGTERM)\n")
+        return 143
+    except MemoryError:
+        sys.stderr.write(f"{verb}: error: not enough memory for this size of input or option\n")
+        return 2
+    except OSError as exc:
+        if exc.filename is None or os.environ.get("BAYESCAL_DEBUG"):
+            return _internal(verb, exc)
+        sys.stderr.write(f"{verb}: error: {exc.filename}: {exc.strerror or exc}\n")
+        return 2
     except Exception as exc:  # a bug, not the user's fault: one line unless asked
-        if os.environ.get("BAYESCAL_DEBUG"):
-            raise
-        sys.stderr.write(
-            f"bayescal {args.verb}: internal error: {type(exc).__name__}: {exc} "
-            "(set BAYESCAL_DEBUG=1 for the traceback and please report it)\n"
-        )
-        return INTERNAL_ERROR
+        return _internal(verb, exc)
+    finally:
+        _signals.restore(old)
+
+
+def _internal(verb, exc):
+    if os.environ.get("BAYESCAL_DEBUG"):
+        raise exc
+    sys.stderr.write(
+        f"{verb}: internal error: {type(exc).__name__}: {exc} "
+        "(set BAYESCAL_DEBUG=1 for the traceback and please report it)\n"
+    )
+    return INTERNAL_ERROR
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -13,6 +13,7 @@ __all__ = [
     "CalibrationError",
     "InputError",
     "MissingDependencyError",
+    "Terminated",
 ]
 
 
@@ -70,3 +71,7 @@ class MissingDependencyError(BayescalError, ImportError):
     """An optional dependency is missing; the message says how to install it."""
 
     exit_code = 2
+
+
+class Terminated(BaseException):
+    """Raised by the command line's SIGTERM handler, so that clean-up runs (exit status 143)."""

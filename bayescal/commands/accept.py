@@ -12,6 +12,7 @@ import os
 
 from bayescal.errors import InputError
 from bayescal.io.draws import load_result
+from bayescal.io.outdir import check_outputs
 from bayescal.qa.accept import evaluate, format_acceptance, read_spec
 
 
@@ -27,9 +28,11 @@ def run(args):
     """Run the verb."""
     from bayescal.report.certificate import write_certificate
 
+    check_outputs({"-o": args.output}, {"OUTDIR": args.outdir, "--spec": args.spec})
     spec = read_spec(args.spec)
     loaded = load_result(args.outdir)
     out = args.output or os.path.join(loaded.folder, "certificate.pdf")
+    check_outputs({"-o": out}, {"OUTDIR": args.outdir, "--spec": args.spec})
     if not os.path.isdir(os.path.dirname(os.path.abspath(out))):
         raise InputError("the folder of the certificate does not exist", out)
     acc = evaluate(loaded, spec)

@@ -16,6 +16,7 @@ import sys
 from bayescal.acquire.session import MAX_T_LEAD_S, NO_DATA_EXIT, StopFlag, acquire
 from bayescal.errors import InputError
 from bayescal.io.arrayfile import read_array
+from bayescal.io.outdir import check_outputs
 
 
 def add_arguments(p):
@@ -63,6 +64,9 @@ def _install_handlers(stop):
 
 def run(args):
     """Run the verb."""
+    check_outputs({"-o": args.output,
+                   "--rejected-log": args.rejected_log or f"{args.output}.rejected.log"},
+                  {"--array": args.array})
     array = read_array(args.array)
     if args.timeout is not None and args.timeout < 0:
         raise InputError(f"--timeout must be >= 0 s, got {args.timeout}")

@@ -7,7 +7,9 @@ import sys
 
 from bayescal.errors import InputError
 from bayescal.io.calibfile import read_calibration
+from bayescal.io.outdir import check_outputs
 from bayescal.io.recording import Recording, read_recording, write_recording
+from bayescal.io.runid import check_pair, posterior_path
 
 
 def add_arguments(p):
@@ -28,11 +30,15 @@ def run(args):
     from bayescal.io.draws import draws_from_posterior
     from bayescal.io.posterior import read_posterior
 
+    check_outputs({"-o": args.output}, {"the calibration": args.calibration,
+                                        "the recording": args.recording,
+                                        "its posterior": posterior_path(args.calibration)})
     if not 0 < args.level < 100:
         raise InputError(f"--level must be between 0 and 100, got {args.level:g}")
     if args.draws < 2:
         raise InputError("--draws must be >= 2")
     cal = read_calibration(args.calibration)
+    check_pair(cal, cal.path)
     if os.path.abspath(args.output) == os.path.abspath(args.recording):
         raise InputError("refusing to overwrite the input recording", args.output)
     rec = read_recording(args.recording, sensors=cal.names, skip_bad=args.skip_bad)

@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
-import os
 import sys
 
-from bayescal.errors import InputError
 from bayescal.io.arrayfile import read_array
 from bayescal.io.calibfile import write_calibration
+from bayescal.io.outdir import OutputFolder, check_outputs
 from bayescal.io.recording import read_recording
 from bayescal.pipeline import calibrate
+
+SHOW_SKIPPED = 20  # skipped rows listed one by one (the rest counted)
 
 
 def add_arguments(p):
@@ -37,35 +38,40 @@ def add_arguments(p):
 
 def run(args):
     """Run the verb."""
+    check_outputs([("-o", args.output, "folder")],
+                  {"the recording": args.recording, "--array": args.array,
+                   "--static": args.static})
     array = read_array(args.array)
     rec = read_recording(args.recording, sensors=array.names, skip_bad=args.skip_bad)
     static = None
     if args.static:
         static = read_recording(args.static, sensors=array.names, skip_bad=args.skip_bad)
-    if os.path.exists(args.output) and not os.path.isdir(args.output):
-        raise InputError("exists and is not a folder", args.output)
-    os.makedirs(args.output, exist_ok=True)
+    for r in (rec, static):
+        if r is not None and r.skipped:
+            print(f"bayescal calibrate: {r.skip_summary()}", file=sys.stderr)
+            for line, why in r.skipped[:SHOW_SKIPPED]:
+                print(f"  {r.path}:{line}: {why}", file=sys.stderr)
+            if len(r.skipped) > SHOW_SKIPPED:
+                print(f"  ... and {len(r.skipped) - SHOW_SKIPPED} more", file=sys.stderr)
     opts = {}
     if args.method == "bayes":
         opts = {"max_seconds": args.max_seconds, "max_steps": args.max_steps,
                 "robust": not args.no_robust}
-    cal, posterior = calibrate(rec, array, method=args.method, seed=args.seed,
-                               progress=sys.stderr.isatty(), static=static, **opts)
-    cal_path = os.path.join(args.output, "calibration.json")
-    write_calibration(cal, cal_path)
-    written = [cal_path]
-    if posterior is not None:
-        from bayescal.io.posterior import write_posterior
+    with OutputFolder(args.output) as out:  # locked now; files swapped in together at the end
+        cal, posterior = calibrate(rec, array, method=args.method, seed=args.seed,
+                                   progress=sys.stderr.isatty(), static=static, **opts)
+        out.run_id = cal.run_id
+        write_calibration(cal, out.path("calibration.json"))
+        if posterior is not None:
+            from bayescal.io.posterior import write_posterior
 
-        post_path = os.path.join(args.output, "posterior.nc")
-        write_posterior(posterior, post_path)
-        written.append(post_path)
-    if not args.no_report:
-        from bayescal.report.calibration import write_report
+            write_posterior(posterior, out.path("posterior.nc"))
+        if not args.no_report:
+            from bayescal.report.calibration import write_report
 
-        rep_path = os.path.join(args.output, "report.pdf")
-        write_report(rep_path, cal, posterior=posterior, recording=rec, array=array)
-        written.append(rep_path)
+            write_report(out.path("report.pdf"), cal, posterior=posterior, recording=rec,
+                         array=array)
+    written = [out.final(n) for n in out.files]
     for w in cal.warnings:
         print(f"warning: {w}", file=sys.stderr)
     res = cal.residuals

@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 
 from bayescal.errors import InputError
+from bayescal.io.outdir import check_outputs
 from bayescal.qa.compare import compare, format_comparison
 
 
@@ -27,6 +28,7 @@ def run(args):
     """Run the verb."""
     from bayescal.report.comparison import write_comparison_pdf
 
+    check_outputs({"-o": args.output}, {"OUTDIR_A": args.outdir_a, "OUTDIR_B": args.outdir_b})
     out_dir = os.path.dirname(os.path.abspath(args.output))
     if not os.path.isdir(out_dir):
         raise InputError("the folder of the output PDF does not exist", args.output)

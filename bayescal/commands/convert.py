@@ -10,9 +10,9 @@ from __future__ import annotations
 import os
 import sys
 
-from bayescal.errors import InputError
 from bayescal.io.arrayfile import read_array
 from bayescal.io.convert import PRESETS, UNITS, array_toml, convert_file
+from bayescal.io.outdir import atomic_write_text, check_outputs
 from bayescal.io.recording import write_recording
 
 
@@ -63,20 +63,9 @@ def add_arguments(p):
                    help="for --array-out: the sd of --field-nT (default 100)")
 
 
-def _same(a, b):
-    try:
-        return os.path.samefile(a, b)
-    except OSError:
-        return os.path.abspath(a) == os.path.abspath(b)
-
-
 def run(args):
     """Run the verb."""
-    for out in (args.output, args.array_out):
-        if out and _same(out, args.input):
-            raise InputError("the output would overwrite the input file", out)
-    if args.array_out and _same(args.array_out, args.output):
-        raise InputError("--array-out and -o name the same file", args.array_out)
+    check_outputs({"-o": args.output, "--array-out": args.array_out}, {"IN.csv": args.input})
     name = args.name or os.path.splitext(os.path.basename(args.output))[0]
     keep = [c.strip() for c in args.keep.split(",") if c.strip()]
     conv = convert_file(
@@ -95,11 +84,7 @@ def run(args):
     msg = (f"wrote {args.output} ({rec.n} epochs, sensor {conv.sensor}, {rec.metadata['unit']}"
            f"{', F_ref' if rec.f_ref is not None else ''})")
     if args.array_out:
-        try:
-            with open(args.array_out, "w", encoding="utf-8") as fh:
-                fh.write(text)
-        except OSError as exc:
-            raise InputError(f"cannot write: {exc.strerror or exc}", args.array_out) from None
+        atomic_write_text(args.array_out, text)
         read_array(args.array_out)  # what we wrote must read back
         msg += f" and {args.array_out} ({conv.sensor_type})"
     print(f"bayescal convert: {msg}", file=sys.stderr)

@@ -37,8 +37,10 @@ def add_arguments(p):
 
 def run(args):
     """Run the verb."""
+    from bayescal.errors import InputError
     from bayescal.io.arrayfile import read_array
     from bayescal.io.calibfile import write_calibration
+    from bayescal.io.outdir import atomic_write_text
     from bayescal.io.recording import read_recording, write_recording
     from bayescal.simulate import simulate
 
@@ -46,10 +48,12 @@ def run(args):
     from . import calibrate as calibrate_cmd
 
     out = args.output
-    os.makedirs(out, exist_ok=True)
+    try:
+        os.makedirs(out, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"cannot create the output folder: {exc.strerror or exc}", out) from None
     arr_path = os.path.join(out, "cross4-demo.toml")
-    with open(arr_path, "w", encoding="utf-8") as fh:
-        fh.write(demo_array_text())
+    atomic_write_text(arr_path, demo_array_text())
     array = read_array(arr_path)
     say = lambda m: print(m, file=sys.stderr)  # noqa: E731
     sim = simulate(array, n=args.n, noise_nT=args.noise_nT, attitudes="sphere", seed=args.seed)

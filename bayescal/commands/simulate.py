@@ -2,13 +2,26 @@
 
 from __future__ import annotations
 
+import os
 import sys
 
 from bayescal.errors import InputError
 from bayescal.io.arrayfile import read_array
 from bayescal.io.calibfile import write_calibration
+from bayescal.io.outdir import check_outputs
 from bayescal.io.recording import write_recording
 from bayescal.simulate import ATTITUDES, simulate
+
+
+def _memory_bytes():
+    """Physical memory (bytes), or 64 GiB when the system does not say."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return 64 * 2**30
+
+
+MAX_BYTES = _memory_bytes() // 2
 
 
 def _vec3(text, what):
@@ -42,9 +55,14 @@ def add_arguments(p):
 
 def run(args):
     """Run the verb."""
+    check_outputs({"-o": args.output, "--truth": args.truth}, {"--array": args.array})
     array = read_array(args.array)
     if args.n < 10:
         raise InputError(f"--n must be >= 10, got {args.n}")
+    need = args.n * (len(array.sensors) * 3 + 2) * 8 * 12  # the arrays the simulator holds
+    if need > MAX_BYTES:
+        raise InputError(f"--n {args.n} needs about {need / 2**30:.3g} GiB of memory to simulate "
+                         f"(limit {MAX_BYTES / 2**30:.3g} GiB): simulate fewer epochs")
     if args.noise_nT < 0:
         raise InputError("--noise-nT must be >= 0")
     if not 0 <= args.spikes < 0.5:

@@ -19,6 +19,7 @@ from bayescal.calib.result import derived_quantities
 from bayescal.errors import InputError
 from bayescal.io.calibfile import read_calibration
 from bayescal.io.posterior import VARIABLES, read_posterior
+from bayescal.io.runid import check_pair
 
 __all__ = [
     "Draws",
@@ -173,20 +174,20 @@ def load_result(path):
     Raises
     ------
     InputError
-        When the folder or file is missing or unreadable.
+        When the folder or file is missing or unreadable, or its
+        ``posterior.nc`` is missing (a Bayesian calibration) or belongs to
+        another run (:func:`bayescal.io.runid.check_pair`).
     """
     path = os.fspath(path)
     if not os.path.exists(path):
         raise InputError("no such folder or file (expected a calibrate output folder)", path)
     cal = read_calibration(path)
     folder = path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
+    check_pair(cal, cal.path)
     post = read_posterior(folder)
     notes = []
     if post is None:
         draws = draws_from_point(cal)
-        if cal.method == "bayes":
-            notes.append(f"{folder}: no posterior.nc beside calibration.json; "
-                         "using the posterior means only (no probabilities)")
     else:
         draws = draws_from_posterior(post, cal.names, os.path.join(folder, "posterior.nc"))
     return LoadedResult(calibration=cal, posterior=post, draws=draws, folder=folder, notes=notes)

@@ -286,13 +286,13 @@ class OutputFolder:
     ----------
     folder : str or os.PathLike
         Created if missing.
-    run_id : str
-        Written to the manifest.
+    run_id : str, optional
+        Written to the manifest; may be set (``out.run_id = ...``) before the commit.
     """
 
-    def __init__(self, folder, run_id):
+    def __init__(self, folder, run_id=None):
         self.folder = os.fspath(folder)
-        self.run_id = str(run_id)
+        self.run_id = run_id
         self.staging = os.path.join(self.folder, STAGING)
         self.files = []
         self._fd = None
@@ -349,7 +349,8 @@ class OutputFolder:
         stale = set(STALE_FILES) | {str(x) for x in old["files"]
                                     if isinstance(x, str) and os.path.basename(x) == x}
         removed = sorted(n for n in stale - set(files) if os.path.lexists(os.path.join(f, n)))
-        doc = {"format": "bayescal-run/1", "run_id": self.run_id, "files": files,
+        doc = {"format": "bayescal-run/1",
+               "run_id": None if self.run_id is None else str(self.run_id), "files": files,
                "removed": removed}
         for n in files:
             with open(os.path.join(self.staging, n), "rb") as fh:

@@ -26,6 +26,7 @@ import os
 import numpy as np
 
 from bayescal.io.draws import draws_from_point, draws_from_posterior
+from bayescal.io.outdir import atomic_path
 from bayescal.report import pages as rp
 from bayescal.report.data import report_date
 from bayescal.report.layout import PdfDoc, fixed_date
@@ -69,10 +70,12 @@ def write_report(path, cal, posterior=None, recording=None, array=None):
         notes.append("No recording was given to the report: the coverage map, the residual "
                      "series and the tensor over the recording are left out.")
     date = report_date(cal, recording)
-    with np.errstate(invalid="ignore", divide="ignore"), PdfDoc(
-            path, title=f"calibration report, {cal.array}",
+    run = getattr(cal, "run_id", None)
+    with np.errstate(invalid="ignore", divide="ignore"), atomic_path(path) as tmp, PdfDoc(
+            tmp, title=f"calibration report, {cal.array}",
             subject=f"Calibration of magnetometer array {cal.array} ({cal.method})",
-            date=fixed_date(date), date_text=date or "date not recorded") as doc:
+            date=fixed_date(date), date_text=date or "date not recorded",
+            keywords=None if run is None else f"bayescal-run-id:{run}") as doc:
         rp.summary_page(doc, cal, draws, date, recording, array, notes)
         rp.coverage_page(doc, cal, recording)
         rp.parameter_pages(doc, cal)

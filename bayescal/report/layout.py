@@ -78,10 +78,13 @@ class PdfDoc:
         The creation date written into the file.
     date_text : str, optional
         The date shown in the running header (default: ``date`` as YYYY-MM-DD).
+    keywords : str, optional
+        The PDF's Keywords (the report carries ``bayescal-run-id:<id>`` there).
     """
 
-    def __init__(self, path, title, subject, date=FIXED_DATE, date_text=None):
+    def __init__(self, path, title, subject, date=FIXED_DATE, date_text=None, keywords=None):
         self.path = path
+        self.keywords = keywords
         self.title = title
         self.subject = subject
         self.date = date
@@ -96,7 +99,7 @@ class PdfDoc:
         self._pdf = PdfPages(self.path, metadata={
             "Title": self.title, "Author": "bayescal", "Subject": self.subject,
             "Creator": f"bayescal {__version__}", "CreationDate": self.date,
-            "ModDate": self.date,
+            "ModDate": self.date, **({"Keywords": self.keywords} if self.keywords else {}),
         })
         return self
 
