@@ -20,6 +20,7 @@ from dataclasses import fields as dc_fields
 
 import numpy as np
 
+from bayescal.calib.sanity import coincident_positions
 from bayescal.errors import InputError
 
 __all__ = ["ACQUISITION_KEYS", "ArrayConfig", "FieldSpec", "SensorSpec", "array_from_dict",
@@ -206,6 +207,14 @@ def _sensors(doc, default_type, path, loc):
             raise _err(f"sensor {name!r}: sensor_type must be one of {SENSOR_TYPES}, got "
                        f"{stype!r}", path, loc, *where, "sensor_type")
         sensors.append(SensorSpec(name=name, position_m=pos, sensor_type=stype))
+    given = [k for k, s in enumerate(sensors_doc) if "position_m" in s]
+    for a, b in coincident_positions([sensors[k].position_m for k in given],
+                                     [sensors[k].name for k in given]):
+        k = next(i for i in given if sensors[i].name == b)
+        raise _err(f"sensors {a!r} and {b!r} are at the same position "
+                   f"{sensors[k].position_m.tolist()} m: two sensors cannot share a point "
+                   "(the gradient tensor needs their separations)", path, loc, "sensors", k,
+                   "position_m")
     return sensors
 
 

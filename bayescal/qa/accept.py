@@ -144,10 +144,13 @@ class RequirementResult:
     sampled : bool
         False when ``probability`` comes from a point estimate.
     measured : float
-        The worst value over sensors and components of the point estimate
-        (the posterior mean calibration).
+        The worst value over sensors and components, from the same draws as
+        ``probability``: its posterior median over the draws (the point
+        estimate's for least squares). A requirement whose ``measured`` is over
+        its limit never passes.
     where : str
-        Where that worst value is (sensor and component).
+        Where that worst value is (the sensor and component that is worst in
+        most draws).
     quantile : float or None
         The spec-probability quantile of the worst value over the draws: the
         requirement passes about when it is <= the limit.
@@ -217,9 +220,6 @@ def _one(key, limit, draws, point, names, prob):
                          f"{_VARIABLE[key]} to test it on"
                          + (" (the tensor needs at least 4 sensors not all on one line)"
                             if key.startswith("tensor") else ""))
-    flat = pv[0].reshape(-1)
-    j = int(np.nanargmax(flat)) if np.any(np.isfinite(flat)) else 0
-    measured, where = float(flat[j]), " ".join(x for x in labels[j] if x)
     v, sampled = (None, False)
     if draws.sampled:
         v, _ = _values(draws, key, names)
@@ -228,17 +228,26 @@ def _one(key, limit, draws, point, names, prob):
             note = "the posterior lacks this variable: point estimate used"
     if not sampled:
         v = pv
+    # one source: the value printed and the probability tested both come from v
+    flat = v.reshape(len(v), -1)
+    worst = flat.max(axis=1)  # NaN in a draw makes its worst NaN: it never holds
+    finite = np.isfinite(worst)
+    measured = float(np.median(worst)) if finite.all() else float("nan")
+    arg = np.argmax(np.where(np.isnan(flat), np.inf, flat), axis=1)
+    j = int(np.bincount(arg, minlength=flat.shape[1]).argmax())
+    where = " ".join(x for x in labels[j] if x)
     holds = v <= limit  # NaN never holds
     who = ["array"] if v.shape[1] == 1 and REQUIREMENTS[key][2] == "array" else list(names)
     per = {w: float(np.mean(np.all(holds[:, i], axis=-1))) for i, w in enumerate(who)}
     p = float(np.mean(np.all(holds.reshape(len(v), -1), axis=1)))
-    worst = np.max(v.reshape(len(v), -1), axis=1)
-    q = float(np.quantile(worst, prob)) if sampled else None
+    q = float(np.quantile(worst, prob)) if sampled and finite.all() else None
     if not np.isfinite(measured):
         note = note or "no value available: cannot hold"
+    # a value over its limit cannot pass, whatever the probability says
+    passed = bool(p >= prob and np.isfinite(measured) and measured <= limit)
     return RequirementResult(key=key, what=what, unit=unit, limit=limit, probability=p,
                              sampled=sampled, measured=measured, where=where, quantile=q,
-                             per_sensor=per, passed=p >= prob, note=note)
+                             per_sensor=per, passed=passed, note=note)
 
 
 def evaluate(loaded, spec):
