@@ -30,8 +30,8 @@ def run(args):
     from bayescal.io.draws import draws_from_posterior
     from bayescal.io.posterior import read_posterior
 
-    check_outputs({"-o": args.output}, {"the calibration": args.calibration,
-                                        "the recording": args.recording,
+    check_outputs({"-o": args.output}, {"CALIBRATION": args.calibration,
+                                        "RECORDING": args.recording,
                                         "its posterior": posterior_path(args.calibration)})
     if not 0 < args.level < 100:
         raise InputError(f"--level must be between 0 and 100, got {args.level:g}")

@@ -39,7 +39,7 @@ def add_arguments(p):
 def run(args):
     """Run the verb."""
     check_outputs([("-o", args.output, "folder")],
-                  {"the recording": args.recording, "--array": args.array,
+                  {"RECORDING": args.recording, "--array": args.array,
                    "--static": args.static})
     array = read_array(args.array)
     rec = read_recording(args.recording, sensors=array.names, skip_bad=args.skip_bad)

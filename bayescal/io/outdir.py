@@ -115,7 +115,7 @@ def _expand(role, path):
     """A folder input stands for the run files in it."""
     path = os.fspath(path)
     if os.path.isdir(path):
-        return [(f"{role} ({name})", os.path.join(path, name)) for name in
+        return [(f"{role}'s {name}", os.path.join(path, name)) for name in
                 (*RUN_FILES, MANIFEST) if os.path.exists(os.path.join(path, name))]
     return [(role, path)]
 
@@ -145,7 +145,7 @@ def check_outputs(outputs, inputs):
         if path is None:
             continue
         if kind and kind[0] == "folder":
-            outs += [(f"{name} ({f})", os.path.join(os.fspath(path), f)) for f in STALE_FILES]
+            outs += [(f"{name}'s {f}", os.path.join(os.fspath(path), f)) for f in STALE_FILES]
         else:
             outs.append((name, os.fspath(path)))
     ins = []
@@ -155,8 +155,8 @@ def check_outputs(outputs, inputs):
     for oname, opath in outs:
         for iname, ipath in ins:
             if same_file(opath, ipath):
-                raise InputError(f"refusing to write {oname}: it is the input {iname} "
-                                 f"({ipath}); choose another output", opath)
+                raise InputError(f"{oname} is the input {iname} ({ipath}): refusing to "
+                                 "overwrite it; choose another output", opath)
     for k, (a, pa) in enumerate(outs):
         for b, pb in outs[k + 1:]:
             if same_file(pa, pb):

@@ -15,7 +15,8 @@ import uuid
 
 from bayescal.errors import InputError
 
-__all__ = ["check_pair", "new_run_id", "posterior_path", "posterior_run_id"]
+__all__ = ["check_pair", "new_run_id", "posterior_path", "posterior_run_id", "report_run_id",
+           "verify_folder"]
 
 _NONE = object()
 
@@ -102,3 +103,73 @@ def check_pair(cal, cal_path=None, post_run_id=_NONE):
                          f"{cal.run_id}); the folder mixes two runs: run calibrate again",
                          cal_path)
     return post
+
+
+def report_run_id(path):
+    """The run id in a report PDF's Keywords (``bayescal-run-id:<id>``), or None."""
+    import re
+
+    with open(os.fspath(path), "rb") as fh:
+        m = re.search(rb"bayescal-run-id:([0-9a-f]+)", fh.read())
+    return None if m is None else m.group(1).decode()
+
+
+def verify_folder(folder):
+    """Check that a calibrate output folder holds one complete, consistent run.
+
+    Completes an interrupted commit first (:func:`bayescal.io.outdir.settle`).
+
+    Returns
+    -------
+    run_id : str or None
+        The run the folder holds (None for an empty folder).
+    problems : list of str
+        Empty when the set is complete and consistent: every file of the
+        manifest present and carrying its run id, no stale run file, no
+        temporary file.
+    """
+    from bayescal.io.outdir import (
+        _TMP_PREFIX,
+        COMMIT,
+        STAGING,
+        STALE_FILES,
+        read_manifest,
+        settle,
+    )
+
+    folder = os.fspath(folder)
+    settle(folder)
+    problems = []
+    names = os.listdir(folder)
+    for n in names:
+        if n.startswith(_TMP_PREFIX) or n.endswith(".tmp"):
+            problems.append(f"temporary file {n}")
+    if COMMIT in names:
+        problems.append(f"unfinished commit {COMMIT}")
+    man = read_manifest(folder)
+    run_files = [n for n in STALE_FILES if n in names]
+    if man is None:
+        if run_files:
+            problems.append(f"run files without a manifest: {', '.join(run_files)}")
+        return None, problems
+    rid = man.get("run_id")
+    for n in man["files"]:
+        if n not in names:
+            problems.append(f"{n} of run {rid} is missing")
+    for n in run_files:
+        if n not in man["files"]:
+            problems.append(f"{n} is not a file of run {rid} (stale)")
+    if "calibration.json" in names:
+        import json
+
+        with open(os.path.join(folder, "calibration.json"), encoding="utf-8") as fh:
+            got = json.load(fh).get("run_id")
+        if got != rid:
+            problems.append(f"calibration.json is of run {got}, the folder of run {rid}")
+    if "posterior.nc" in names and posterior_run_id(os.path.join(folder, "posterior.nc")) != rid:
+        problems.append(f"posterior.nc is not of run {rid}")
+    if "report.pdf" in names and report_run_id(os.path.join(folder, "report.pdf")) != rid:
+        problems.append(f"report.pdf is not of run {rid}")
+    if STAGING in names and not problems:
+        pass  # a SIGKILL's abandoned staging folder: hidden, removed by the next writer
+    return rid, problems
