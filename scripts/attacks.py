@@ -184,7 +184,7 @@ def attacks(base):
 
     # ---- two writers
     p1 = r.popen("calibrate", "rec.csv", "--array", "a.toml", "-o", "two", "--seed", "1")
-    time.sleep(0.3)
+    time.sleep(4.0)  # the first has taken the folder's lock by then
     rc2, err2, _ = r("calibrate", "rec.csv", "--array", "a.toml", "-o", "two", "--seed", "2")
     _, _e1 = p1.communicate()
     row(f"two calibrate into one folder (first: {p1.returncode})", rc2, err2, None)
@@ -252,7 +252,7 @@ def attacks(base):
     row("recording format version 2", rc, err, None)
 
     # ---- tracebacks, exit 70
-    for delay in (0.05, 0.15, 0.3):
+    for delay in (0.03, 0.1, 0.15, 0.3):
         p = r.popen("calibrate", "rec.csv", "--array", "a.toml", "-o", "ci")
         time.sleep(delay)
         p.send_signal(signal.SIGINT)
