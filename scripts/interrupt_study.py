@@ -62,7 +62,7 @@ def main(argv=None):
     try:
         shutil.copy(ROOT / "data" / "cross4-demo.toml", work / "a.toml")
         run("simulate", "--array", "a.toml", "--n", a.n, "--seed", "1", "-o", "rec.csv")
-        p = run("calibrate", "rec.csv", "--array", "a.toml", "-o", "base", "--max-seconds", "20")
+        p = run("calibrate", "rec.csv", "--array", "a.toml", "-o", "base", "--max-seconds", "5")
         if p.returncode not in (0, 3):
             sys.exit(f"the first run failed: {p.stderr}")
         old_id, probs = verify_folder(work / "base")

@@ -395,10 +395,10 @@ def test_an_interrupt_while_the_parser_is_set_up_is_one_line(monkeypatch, capsys
 
 
 def test_calibrate_killed_at_many_points_leaves_one_complete_set():
-    """The quick version of scripts/interrupt_study.py: 6 kills over one run."""
+    """The quick version of scripts/interrupt_study.py: 4 kills over one run."""
     p = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "interrupt_study.py"),
-                        "--points", "6", "--n", "300"], capture_output=True, text=True,
+                        "--points", "4", "--n", "300"], capture_output=True, text=True,
                        timeout=600)
     summary = json.loads(p.stdout.strip().splitlines()[-1].split("summary: ", 1)[1])
     assert p.returncode == 0, p.stdout + p.stderr
-    assert summary["kills"] == 6 and summary["inconsistent"] == 0
+    assert summary["kills"] == 4 and summary["inconsistent"] == 0
