@@ -155,8 +155,8 @@ def check_outputs(outputs, inputs):
     for oname, opath in outs:
         for iname, ipath in ins:
             if same_file(opath, ipath):
-                raise InputError(f"{oname} is the input {iname} ({ipath}): refusing to "
-                                 "overwrite it; choose another output", opath)
+                raise InputError(f"refusing to overwrite the input {iname} ({ipath}) with "
+                                 f"{oname}; choose another output", opath)
     for k, (a, pa) in enumerate(outs):
         for b, pb in outs[k + 1:]:
             if same_file(pa, pb):

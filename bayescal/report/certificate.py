@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import os
 
+from bayescal.io.outdir import atomic_path
 from bayescal.qa.accept import REQUIREMENTS, down3
 from bayescal.report.data import report_date
 from bayescal.report.layout import PdfDoc, fixed_date
@@ -42,10 +43,13 @@ def write_certificate(acc, path):
     cal = acc.loaded.calibration
     date = report_date(cal)
     cal_file = cal.path or os.path.join(acc.loaded.folder, "calibration.json")
-    with PdfDoc(path, title=f"acceptance certificate, {cal.array}",
-                subject=f"Acceptance of magnetometer array {cal.array} against "
-                f"{os.path.basename(str(acc.spec.path))}", date=fixed_date(date),
-                date_text=date or "date not recorded") as doc:
+    run = getattr(cal, "run_id", None)
+    with atomic_path(path) as tmp, PdfDoc(
+            tmp, title=f"acceptance certificate, {cal.array}",
+            subject=f"Acceptance of magnetometer array {cal.array} against "
+            f"{os.path.basename(str(acc.spec.path))}", date=fixed_date(date),
+            date_text=date or "date not recorded",
+            keywords=None if run is None else f"bayescal-run-id:{run}") as doc:
         p = doc.page("Acceptance certificate")
         d = acc.loaded.draws
         rows = [

@@ -7,6 +7,7 @@ import os
 import numpy as np
 from matplotlib.ticker import MaxNLocator
 
+from bayescal.io.outdir import atomic_path
 from bayescal.qa.compare import THRESHOLD
 from bayescal.report import plots
 from bayescal.report.data import report_date
@@ -64,9 +65,10 @@ def write_comparison_pdf(comp, path):
     """
     path = os.fspath(path)
     date = report_date(comp.a.calibration)
-    with PdfDoc(path, title=f"comparison, {comp.a.calibration.array} vs "
-                f"{comp.b.calibration.array}", subject="Comparison of two calibrated array builds",
-                date=fixed_date(date), date_text=date or "date not recorded") as doc:
+    with atomic_path(path) as tmp, PdfDoc(
+            tmp, title=f"comparison, {comp.a.calibration.array} vs "
+            f"{comp.b.calibration.array}", subject="Comparison of two calibrated array builds",
+            date=fixed_date(date), date_text=date or "date not recorded") as doc:
         p = doc.page("Comparison of two array builds")
         p.table(["", "A", "B"], _build_rows(comp), [0.2, 0.4, 0.4], align="lll", size=8)
         p.text(f"A: {comp.a.folder}\nB: {comp.b.folder}", size=7.5)
