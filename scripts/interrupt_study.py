@@ -78,6 +78,8 @@ def main(argv=None):
         else:
             moments = [a.every * k for k in range(1, int(length * 1.1 / a.every) + 1)]
         sigs = [SIGNALS[s.strip().upper()] for s in a.signals.split(",")]
+        print(f"one ls run with report takes {length:.2f} s; {len(moments)} kills, old run "
+              f"{old_id}", flush=True)
         rows, bad = [], 0
         for k, t in enumerate(moments):
             sig = sigs[k % len(sigs)]
