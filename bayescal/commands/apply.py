@@ -13,6 +13,8 @@ import os
 import sys
 
 from bayescal.errors import InputError
+from bayescal.io.outdir import check_outputs
+from bayescal.io.runid import check_pair, posterior_path
 
 
 def add_arguments(p):
@@ -62,6 +64,9 @@ def run(args):
     from bayescal.io.stream import SurveyReader
     from bayescal.survey import apply_survey, make_plan
 
+    check_outputs({"-o": args.output}, {"CALIBRATION": args.calibration,
+                                        "RECORDING": args.recording,
+                                        "its posterior": posterior_path(args.calibration)})
     if not 0 < args.level < 100:
         raise InputError(f"--level must be between 0 and 100, got {args.level:g}")
     if args.draws is not None and args.draws < 2:
@@ -69,6 +74,7 @@ def run(args):
     if args.block_epochs < 1:
         raise InputError("--block-epochs must be >= 1")
     cal = read_calibration(args.calibration)
+    check_pair(cal, cal.path)
     if os.path.abspath(args.output) == os.path.abspath(args.recording):
         raise InputError("refusing to overwrite the input recording", args.output)
     reader = SurveyReader(args.recording, sensors=cal.names, block_rows=args.block_epochs)

@@ -8,8 +8,11 @@ import sys
 from bayescal.errors import InputError
 from bayescal.io.arrayfile import read_array
 from bayescal.io.calibfile import write_calibration
+from bayescal.io.outdir import OutputFolder, check_outputs
 from bayescal.io.recording import read_recording
 from bayescal.pipeline import calibrate
+
+SHOW_SKIPPED = 20  # skipped rows listed one by one (the rest counted)
 
 
 def add_arguments(p):
@@ -118,51 +121,57 @@ def site_field(array, field_nT=None, field_sd_nT=None, igrf=None):
 
 def run(args):
     """Run the verb."""
+    check_outputs([("-o", args.output, "folder")],
+                  {"RECORDING": args.recording, "--array": args.array,
+                   "--static": args.static})
     array = read_array(args.array)
     array, field_given = site_field(array, args.field_nT, args.field_sd_nT, args.igrf)
     rec = read_recording(args.recording, sensors=array.names, skip_bad=args.skip_bad)
     static = None
     if args.static:
         static = read_recording(args.static, sensors=array.names, skip_bad=args.skip_bad)
-    if os.path.exists(args.output) and not os.path.isdir(args.output):
-        raise InputError("exists and is not a folder", args.output)
-    os.makedirs(args.output, exist_ok=True)
+    for r in (rec, static):
+        if r is not None and r.skipped:
+            print(f"bayescal calibrate: {r.skip_summary()}", file=sys.stderr)
+            for line, why in r.skipped[:SHOW_SKIPPED]:
+                print(f"  {r.path}:{line}: {why}", file=sys.stderr)
+            if len(r.skipped) > SHOW_SKIPPED:
+                print(f"  ... and {len(r.skipped) - SHOW_SKIPPED} more", file=sys.stderr)
     opts = {}
     if args.method == "bayes":
         opts = {"max_seconds": args.max_seconds, "max_steps": args.max_steps,
                 "robust": not args.no_robust, "models": args.models}
-    cal, posterior = calibrate(rec, array, method=args.method, seed=args.seed,
-                               progress=sys.stderr.isatty(), static=static,
-                               holdout=not args.no_holdout, **opts)
-    out_abs = os.path.abspath(args.output)
-    cal.diagnostics["inputs"] = {  # relative to OUTDIR: what `bayescal report` reads back
-        "recording": os.path.relpath(os.path.abspath(args.recording), out_abs),
-        "array": os.path.relpath(os.path.abspath(args.array), out_abs)}
-    if field_given:
-        cal.diagnostics["field_given_by"] = field_given
-        cal.diagnostics["field_site_nT"] = float(array.field.total())
-    cal_path = os.path.join(args.output, "calibration.json")
-    write_calibration(cal, cal_path)
-    written = [cal_path]
-    if posterior is not None:
-        from bayescal.io.posterior import write_posterior
+    with OutputFolder(args.output) as out:  # locked now; files swapped in together at the end
+        cal, posterior = calibrate(rec, array, method=args.method, seed=args.seed,
+                                   progress=sys.stderr.isatty(), static=static,
+                                   holdout=not args.no_holdout, **opts)
+        out.run_id = cal.run_id
+        out_abs = os.path.abspath(args.output)
+        cal.diagnostics["inputs"] = {  # relative to OUTDIR: what `bayescal report` reads back
+            "recording": os.path.relpath(os.path.abspath(args.recording), out_abs),
+            "array": os.path.relpath(os.path.abspath(args.array), out_abs)}
+        if field_given:
+            cal.diagnostics["field_given_by"] = field_given
+            cal.diagnostics["field_site_nT"] = float(array.field.total())
+        write_calibration(cal, out.path("calibration.json"))
+        if posterior is not None:
+            from bayescal.io.posterior import write_posterior
 
-        post_path = os.path.join(args.output, "posterior.nc")
-        write_posterior(posterior, post_path)
-        written.append(post_path)
-    if not args.no_report:
-        from bayescal.report.calibration import write_report
+            write_posterior(posterior, out.path("posterior.nc"))
+        if not args.no_report:
+            from bayescal.report.calibration import write_report
 
-        rep_path = os.path.join(args.output, "report.pdf")
-        write_report(rep_path, cal, posterior=posterior, recording=rec, array=array)
-        written.append(rep_path)
+            write_report(out.path("report.pdf"), cal, posterior=posterior, recording=rec,
+                         array=array)
+    written = [out.final(n) for n in out.files]
     if args.archive:
         from bayescal.fleet.archive import entry_from_calibration, open_archive
 
         arch = open_archive(args.archive)
         try:
             build = args.build or os.path.basename(os.path.normpath(args.output))
-            arch.record(entry_from_calibration(build, cal, array, cal_path, args.recording))
+            arch.record(entry_from_calibration(build, cal, array,
+                                               out.final("calibration.json"), args.recording))
         finally:
             arch.close()
         written.append(f"archive {args.archive}")

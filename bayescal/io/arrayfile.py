@@ -19,6 +19,7 @@ from dataclasses import fields as dc_fields
 
 import numpy as np
 
+from bayescal.calib.sanity import coincident_positions
 from bayescal.errors import InputError
 from bayescal.io.textio import TomlLocator, read_toml
 
@@ -183,6 +184,14 @@ def _sensors(doc, default_type, path, loc, type_given=True):
         sensors.append(SensorSpec(name=name, position_m=pos, sensor_type=stype,
                                   serial=None if serial is None else str(serial).strip(),
                                   sensor_type_given=given))
+    placed = [k for k, s in enumerate(sensors_doc) if "position_m" in s]
+    for a, b in coincident_positions([sensors[k].position_m for k in placed],
+                                     [sensors[k].name for k in placed]):
+        k = next(i for i in placed if sensors[i].name == b)
+        raise _err(f"sensors {a!r} and {b!r} are at the same position "
+                   f"{sensors[k].position_m.tolist()} m: two sensors cannot share a point "
+                   "(the gradient tensor needs their separations)", path, loc, "sensors", k,
+                   "position_m")
     return sensors
 
 
