@@ -19,32 +19,35 @@ from bayescal.io.runid import check_pair, posterior_path
 
 def add_arguments(p):
     """Add the verb's options."""
-    p.add_argument("calibration", help="calibration.json (posterior.nc beside it is used)")
-    p.add_argument("recording", help="recording to correct: CSV, or Parquet (*.parquet, needs "
-                                     "pyarrow) with the same column names")
+    p.add_argument("calibration",
+                   help="calibration.json; posterior.nc beside it is used (required)")
+    p.add_argument("recording", help="recording to correct: CSV, or Parquet *.parquet "
+                                     "with the same column names, needs pyarrow (required)")
     p.add_argument("-o", "--output", required=True,
-                   help="corrected recording to write: CSV, or Parquet when it ends .parquet")
+                   help="corrected recording to write: CSV, or Parquet when it ends .parquet "
+                        "(required)")
     p.add_argument("--level", type=float, default=90.0,
-                   help="credible level of the bands in percent (default 90)")
+                   help="credible level of the bands (%; default: 90)")
     p.add_argument("--draws", type=int, default=None,
-                   help="posterior draws used for the bands (default: all; the cost per epoch "
-                        "does not depend on it)")
+                   help="posterior draws used for the bands; the cost per epoch does not "
+                        "depend on it (default: all)")
     p.add_argument("--seed", type=int, default=0,
-                   help="seed of the draw subsample and of the band check (default 0)")
-    p.add_argument("--skip-bad", action="store_true", help="skip bad rows (reported)")
+                   help="seed of the draw subsample and of the band check (default: 0)")
+    p.add_argument("--skip-bad", action="store_true", help="skip bad rows, reported (default: off)")
     p.add_argument("--block-epochs", type=int, default=10_000,
-                   help="epochs per block read, computed and written at once (default 10000)")
+                   help="epochs per block read, computed and written at once (default: 10000)")
     p.add_argument("--no-field-bands", action="store_true",
-                   help="do not write the bands of each calibrated field component "
-                        "(|B| and tensor bands are still written)")
+                   help="do not write the bands of each calibrated field component; |B| and "
+                        "tensor bands are still written (default: off)")
     p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="Dask scheduler (tcp://host:port): blocks are processed on its workers")
+                   help="Dask scheduler tcp://host:port: blocks are processed on its workers "
+                        "(default: none)")
     p.add_argument("--workers", type=int, default=0,
-                   help="start a local Dask cluster of this many workers (default 0: none)")
+                   help="start a local Dask cluster of this many workers, 0: none (default: 0)")
     p.add_argument("--threads", type=int, default=min(2, os.cpu_count() or 1),
                    help="without Dask: blocks processed by this many threads at once "
                         "(default: 2, or 1 on a one-core machine)")
-    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--quiet", action="store_true", help="no progress lines (default: off)")
 
 
 def _sha(path):

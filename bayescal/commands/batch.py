@@ -19,23 +19,27 @@ from bayescal.errors import InputError
 
 def add_arguments(p):
     """Add the verb's options."""
-    p.add_argument("builds", metavar="BUILDS_DIR", help="folder with one sub-folder per build")
-    p.add_argument("-o", "--output", required=True, metavar="OUT_DIR", help="output folder")
+    p.add_argument("builds", metavar="BUILDS_DIR",
+                   help="folder with one sub-folder per build (required)")
+    p.add_argument("-o", "--output", required=True, metavar="OUT_DIR",
+                   help="output folder (required)")
     p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="a running Dask scheduler (tcp://host:port); default: a local cluster")
+                   help="a running Dask scheduler, tcp://host:port (default: a local cluster)")
     p.add_argument("--workers", type=int, default=2,
-                   help="workers of the local cluster (default 2); 0: one build after another "
-                        "in this process, no Dask")
+                   help="workers of the local cluster; 0: one build after another in this "
+                        "process, no Dask (default: 2)")
     p.add_argument("--method", choices=("bayes", "ls"), default="bayes",
-                   help="calibration method of every build (default bayes)")
-    p.add_argument("--no-report", action="store_true", help="do not write each build's report")
-    p.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
+                   help="calibration method of every build (default: bayes)")
+    p.add_argument("--no-report", action="store_true",
+                   help="do not write each build's report (default: off)")
+    p.add_argument("--seed", type=int, default=0, help="sampler seed (default: 0)")
     p.add_argument("--max-seconds", type=float, default=300.0,
-                   help="sampling budget per build in seconds (default 300)")
+                   help="sampling budget per build (s; default: 300)")
     p.add_argument("--archive", metavar="DB",
-                   help="archive file or database URL (default OUT_DIR/archive.sqlite)")
-    p.add_argument("--no-archive", action="store_true", help="do not record in an archive")
-    p.add_argument("--quiet", action="store_true", help="no progress lines")
+                   help="archive file or database URL (default: OUT_DIR/archive.sqlite)")
+    p.add_argument("--no-archive", action="store_true",
+                   help="do not record in an archive (default: off)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines (default: off)")
 
 
 def run(args):

@@ -23,8 +23,9 @@ FORMAT_NAMES = "ardupilot|px4|magcal|motioncal|c-header|ros-yaml|json"
 def add_arguments(p):
     """Add the verb's options."""
     p.add_argument("outdir", metavar="OUTDIR",
-                   help="calibrate output folder (or its calibration.json)")
-    p.add_argument("--format", required=True, metavar="FORMAT", help=FORMAT_NAMES)
+                   help="calibrate output folder, or its calibration.json (required)")
+    p.add_argument("--format", required=True, metavar="FORMAT",
+                   help=f"{FORMAT_NAMES} (required)")
     p.add_argument("-o", "--output", metavar="FILE",
                    help="file to write (default: standard output)")
     p.add_argument("--recording", metavar="REC.csv",
@@ -35,7 +36,7 @@ def add_arguments(p):
                    help="a sensor to export, in the target's order (repeat; default: all, cut "
                         "at what the target holds)")
     p.add_argument("--skip-bad", action="store_true",
-                   help="skip bad rows of --recording (reported)")
+                   help="skip bad rows of --recording, reported (default: off)")
 
 
 def _same(a, b):

@@ -12,14 +12,16 @@ import sys
 
 def add_arguments(p):
     """Add the verb's options."""
-    p.add_argument("archive", metavar="DB", help="archive file (SQLite) or database URL")
+    p.add_argument("archive", metavar="DB", help="archive file (SQLite) or database URL (required)")
     g = p.add_mutually_exclusive_group(required=True)
-    g.add_argument("--build", metavar="NAME", help="the build's sensors, by name")
-    g.add_argument("--serial", metavar="SERIAL", help="one sensor, by serial, across builds")
+    g.add_argument("--build", metavar="NAME",
+                   help="the build's sensors, by name (or --serial; required)")
+    g.add_argument("--serial", metavar="SERIAL",
+                   help="one sensor, by serial, across builds (or --build; required)")
     p.add_argument("-o", "--output", metavar="PLOT.pdf",
-                   help="write the plot (PDF or PNG by the extension)")
+                   help="write the plot, PDF or PNG by the extension (default: none)")
     p.add_argument("--all", action="store_true",
-                   help="also non-orthogonality and misalignment")
+                   help="also non-orthogonality and misalignment (default: off)")
 
 
 def run(args):

@@ -14,7 +14,7 @@ import pytest
 from bayescal.cli import VERBS, build_parser
 
 #: verbs whose options another engineer owns (issue 10: apply's outputs); checked when they comply
-OWNED_ELSEWHERE = {"apply"}
+OWNED_ELSEWHERE = set()
 STYLE = re.compile(r"\((?:[^()]*; )?(?:default: .+|required)\)$")
 
 

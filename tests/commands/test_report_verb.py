@@ -60,14 +60,14 @@ def test_field_options(cal_dir, tmp_path, capsys):
     rec = str(cal_dir / "rec.csv")
     base = ["calibrate", rec, "--array", "data/cross4-demo.toml", "--method", "ls",
             "--no-report", "--no-holdout"]
-    assert main([*base, "-o", str(tmp_path / "f"), "--field-nT", "51000",
+    assert main([*base, "-o", str(tmp_path / "f"), "--field-nT", "45000",
                  "--field-sd-nT", "5"]) == 0
     d = json.loads((tmp_path / "f" / "calibration.json").read_text())
     assert d["diagnostics"]["field_given_by"] == "--field-nT"
-    assert d["diagnostics"]["field_site_nT"] == 51000.0
-    assert d["field_total_nT"]["mean"] == pytest.approx(51000.0)
+    assert d["diagnostics"]["field_site_nT"] == 45000.0
+    assert d["field_total_nT"]["mean"] == pytest.approx(45000.0)
     assert d["diagnostics"]["holdout"] == {"skipped": "switched off (--no-holdout)"}
-    # the simulated field is 54000 nT: 51000 is 6 % off, a scale no fluxgate has
+    # the simulated field is 54000 nT: 45000 is 17 % off, a scale no fluxgate has (prior 2 %)
     assert any(w.startswith("units:") and "site field" in w for w in d["warnings"])
     assert main([*base, "-o", str(tmp_path / "g"), "--igrf", "48.1,11.6,500,2026-12-14"]) == 0
     d = json.loads((tmp_path / "g" / "calibration.json").read_text())
