@@ -15,10 +15,18 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import stats
 
+from bayescal.bayes.exact import ExactModel
+from bayescal.bayes.importance import importance_sample
 from bayescal.bayes.marginal import MarginalModel
 from bayescal.bayes.model import ArrayModel
 from bayescal.bayes.priors import priors_for
-from bayescal.bayes.sampler import laplace, run_until_converged
+from bayescal.bayes.sampler import (
+    LaplaceProposal,
+    SamplerResult,
+    _diagnostics,
+    laplace,
+    run_until_converged,
+)
 from bayescal.calib.result import Calibration, derived_quantities
 from bayescal.calib.tensor import TENSOR_COLUMNS, tensor_operator_or_none
 from bayescal.calib.twostage import calibrate_ls
@@ -120,6 +128,73 @@ def _per_draw_residuals(model, x, F, off, M, sig, positions, mask, field=None):
     return tmi, trms, floor
 
 
+def _expand_exact(exact, th):
+    """Draws (C, D, ndim) of the exact model as [log noise, F, offsets, matrices] and parts."""
+    C, D, _ = th.shape
+    off, M, sig, F = exact.unpack(th.reshape(C * D, -1))
+    parts = ([np.log(sig)] + ([F[:, None]] if exact.free_field else [])
+             + [off.reshape(C * D, -1), M.reshape(C * D, -1)])
+    return np.concatenate(parts, axis=1).reshape(C, D, -1), (off, M, sig, F)
+
+
+def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importance, opts):
+    """PSIS-checked collapsed approximation, or emcee on the exact posterior.
+
+    Returns (SamplerResult with ``extra = (offsets, matrices, noise, field)``,
+    ImportanceResult, the path taken: ``"psis"`` or ``"mcmc"``).
+    """
+    import time
+
+    import emcee
+
+    t0 = time.perf_counter()
+    imp = importance_sample(mm, exact, phi_map, cov, n=n_importance, rng=rng)
+    if path != "mcmc" and imp.ok and imp.ess >= opts["ess_min"]:
+        n_out = 4 * (min(4000, len(imp.theta)) // 4)
+        idx = imp.resample(n_out, rng)
+        th = imp.theta[idx].reshape(4, n_out // 4, -1)
+        draws, extra = _expand_exact(exact, th)
+        rhat, ess_b, ess_t, mrel = _diagnostics(draws)
+        res = SamplerResult(
+            draws=draws, log_prob=imp.log_p[idx].reshape(4, -1), converged=True,
+            rhat_max=float(np.nanmax(rhat)), ess_bulk_min=min(imp.ess, float(np.nanmin(ess_b))),
+            ess_tail_min=min(imp.ess, float(np.nanmin(ess_t))),
+            mcse_rel_max=float(max(np.nanmax(mrel), 1.0 / np.sqrt(imp.ess))), tau_max=1.0,
+            steps=0, burn=0, thin=1, acceptance=float("nan"),
+            seconds=time.perf_counter() - t0, worst=pnames[int(np.nanargmax(rhat))],
+            extra=extra)
+        return res, imp, "psis"
+    nd = exact.ndim
+    nw = opts.get("nwalkers") or max(64, 2 * nd + 2)
+    nw += nw % 2
+    good = np.isfinite(imp.log_p)
+    if imp.ess >= 2 * nd and good.sum() >= nw:
+        mean, tcov = imp.moments()
+        p0 = imp.theta[imp.resample(nw, rng, replace=False)]
+    else:
+        # the approximation has no usable draws: the exact posterior's own Laplace fit
+        o, Mx = mm.conditional(phi_map[None])
+        sig, Fv = mm.split(phi_map[None])
+        start = exact.pack(o, Mx, sig, Fv)[0]
+        if good.any():
+            start = imp.theta[int(np.argmax(np.where(good, imp.log_p, -np.inf)))]
+        scale = np.sqrt(np.diag(imp.moments()[1])) if good.sum() > nd else np.maximum(
+            1e-6, 1e-4 * np.abs(start))
+        mean, tcov = laplace(exact.log_prob, start, np.maximum(scale, 1e-12))
+        p0 = None
+    w, v = np.linalg.eigh(0.5 * (tcov + tcov.T))
+    tcov = (v * np.maximum(w, 1e-12 * max(w.max(), 1e-300))) @ v.T
+    moves = [(emcee.moves.MHMove(LaplaceProposal(mean, tcov, df=5.0, inflate=1.2)), 0.4),
+             (emcee.moves.DEMove(), 0.3), (emcee.moves.StretchMove(), 0.3)]
+    res = run_until_converged(exact.log_prob, mean, tcov, pnames, seed=seed, nwalkers=nw,
+                              max_steps=opts["max_steps"], max_seconds=opts["max_seconds"],
+                              rhat_max=opts["rhat_max"], ess_min=opts["ess_min"],
+                              progress=opts["progress"], max_kept=max(10, 4000 // nw),
+                              expand=lambda th: _expand_exact(exact, th), p0=p0, moves=moves)
+    res.seconds = time.perf_counter() - t0
+    return res, imp, "mcmc"
+
+
 def _hdi(a, prob=0.9):
     """Highest-density interval over the first axis (draws) via ArviZ."""
     import arviz as az
@@ -161,7 +236,7 @@ class PosteriorResult:
 
 def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, robust=True,
                      max_seconds=300.0, max_steps=200_000, nwalkers=None, ess_min=400,
-                     rhat_max=1.01):
+                     rhat_max=1.01, path="auto", n_importance=4000):
     """Sample the joint posterior of an array calibration.
 
     Parameters
@@ -181,6 +256,13 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
     robust : bool
         Down-weight outlier epochs (spikes) with Student-t weights.
     max_seconds, max_steps : sampling budget.
+    path : {"auto", "psis", "mcmc"}
+        ``auto``: the importance-weighted draws of the collapsed approximation
+        when PSIS trusts them (k-hat below its threshold, ESS >= ``ess_min``),
+        emcee on the exact posterior otherwise; ``mcmc`` always samples the
+        exact posterior (``psis`` is ``auto``: a failed check is never ignored).
+    n_importance : int
+        Draws S of the approximation checked by PSIS.
 
     Returns
     -------
@@ -227,27 +309,17 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
     mm = MarginalModel(base)
     phi_map, cov = laplace(mm.log_prob, phi_map, np.sqrt(np.diag(cov)))
     rng = np.random.default_rng(seed)
-
-    def expand(phi_draws):
-        """Full parameter draws: log noise, F, and a conditional draw of the calibration."""
-        C, Dr, k = phi_draws.shape
-        flat = phi_draws.reshape(-1, k)
-        o, Mx = mm.conditional(flat, rng)
-        lin = np.concatenate([o.reshape(len(flat), -1), Mx.reshape(len(flat), -1)], axis=1)
-        return np.concatenate([flat, lin], axis=1).reshape(C, Dr, -1), (o, Mx)
-
+    exact = ExactModel(x, F, ref, (off, M), free, fprior, priors, epoch_weights=weights)
     pnames = ([f"log_noise[{s}]" for s in names] + (["field"] if free else [])
               + [f"offset[{s},{a}]" for s in names for a in "xyz"]
               + [f"matrix[{s},{r}{c}]" for s in names for r in "xyz" for c in "xyz"])
-    res = run_until_converged(mm.log_prob, phi_map, cov, pnames, seed=seed,
-                              nwalkers=nwalkers, max_steps=max_steps, max_seconds=max_seconds,
-                              rhat_max=rhat_max, ess_min=ess_min, progress=progress,
-                              expand=expand)
+    res, imp, path = _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path,
+                                     n_importance, dict(
+                                         nwalkers=nwalkers, max_steps=max_steps,
+                                         max_seconds=max_seconds, rhat_max=rhat_max,
+                                         ess_min=ess_min, progress=progress))
+    off, M, sig, Fd = res.extra
     C, Dr, _ = res.draws.shape
-    off, M = res.extra
-    sig, Fd = mm.split(res.phi.reshape(C * Dr, -1))
-    if not free:
-        Fd = np.full(C * Dr, float(np.mean(F)))
     der = derived_quantities(M)
     keep = weights >= 0.5
     if keep.sum() < 10:
@@ -274,6 +346,10 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
         "steps": int(res.steps), "burn": int(res.burn), "thin": int(res.thin),
         "acceptance": round(res.acceptance, 3), "sampling_seconds": round(res.seconds, 2),
         "criteria": {"rhat_max": rhat_max, "ess_min": ess_min},
+        "posterior_path": path, "psis_khat": (round(imp.khat, 3) if np.isfinite(imp.khat)
+                                              else None),
+        "psis_khat_threshold": round(imp.threshold, 3), "psis_ess": round(imp.ess, 1),
+        "psis_draws": len(imp.theta),
         "robust": {"enabled": bool(robust), "downweighted_epochs": n_down,
                    "student_t_nu": NU, "outlier_p": OUTLIER_P},
     }

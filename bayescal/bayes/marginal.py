@@ -81,18 +81,20 @@ class MarginalModel:
         self.K = np.einsum("ian,jnb->ijab", JS, J.transpose(0, 2, 1).transpose(0, 2, 1))
         self.k = np.einsum("ian,jn->ija", JS, h0)                       # k_ij = J_i^T S h0_j
         self.g = np.einsum("in,nm,jm->ij", h0, Sh, h0)
-        a = b.a
-        Js = 2.0 * np.einsum("i,ian->an", a, J)
-        hs0 = 2.0 * np.einsum("i,ia->a", a, h0)
-        self.Ks = Js.T @ b.A2 @ Js
-        self.ks = Js.T @ (b.A2 @ hs0 + b.a1)
-        self.ksA = Js.T @ (b.A2 @ hs0)
-        self.ksa = Js.T @ b.a1
-        self.gsA = float(hs0 @ b.A2 @ hs0)
-        self.gsa = float(b.a1 @ hs0)
-        self.ksphi = Js.T @ b.sphi
-        self.gs = float(hs0 @ b.A2 @ hs0 + 2.0 * b.a1 @ hs0)
-        self.gsphi = float(b.sphi @ hs0)
+        # The scalar term's mean vector is the noise-weighted one, bbar = sum_i a_i b_i
+        # with a = w / W (given phi a constant): its pieces per pair of sensors, contracted
+        # with a a^T per walker in _system.
+        J2 = 2.0 * J                                                    # (S, 3d, n)
+        h2 = 2.0 * h0                                                   # (S, 3d)
+        AJ = np.einsum("ab,jbn->jan", b.A2, J2)                         # (S, 3d, n)
+        Ah = h2 @ b.A2                                                  # (S, 3d)
+        self.KsP = np.einsum("ian,jam->ijnm", J2, AJ)                   # J2_i' A2 J2_j
+        self.ksAP = np.einsum("ian,ja->ijn", J2, Ah)                    # J2_i' A2 h2_j
+        self.ksaP = np.einsum("ian,a->in", J2, b.a1)
+        self.ksphiP = np.einsum("ian,a->in", J2, b.sphi)
+        self.gsAP = h2 @ Ah.T                                           # h2_i' A2 h2_j
+        self.gsaP = h2 @ b.a1
+        self.gsphiP = h2 @ b.sphi
         # Jacobian N sum log det E_i ~ N sum tr(E_i - I): linear in the diagonal entries
         self.jac = np.zeros(n)
         for i in range(S):
@@ -165,24 +167,32 @@ class MarginalModel:
         beta_R = w @ self._kd - ww @ self._kk
         gam_R = w @ self._gd - ww @ self._gf
         Q = 0.5 * (Q + Q.transpose(0, 2, 1))
-        sbar2 = np.einsum("s,ws->w", b.a**2, s**2)
+        a = w / Wt[:, None]
+        aa = (a[:, :, None] * a[:, None, :]).reshape(len(w), -1)
+        Ks = (aa @ self.KsP.reshape(S * S, n * n)).reshape(len(w), n, n)
+        Ks = 0.5 * (Ks + Ks.transpose(0, 2, 1))
+        ksA = aa @ self.ksAP.reshape(S * S, n)
+        ksa = a @ self.ksaP
+        ksphi = a @ self.ksphiP
+        gsA = aa @ self.gsAP.reshape(-1)
+        gsa = a @ self.gsaP
+        gsphi = a @ self.gsphiP
+        sbar2 = 1.0 / Wt          # variance of the noise-weighted mean, sum a_i^2 s_i^2
+        qs = 1.0 / sbar2
         if self.free_field:
             # the scalar residual linearised about the centre scaled by f = F / F0
             # (see ArrayModel.log_likelihood): sum r^2 = t Ks t + 2 t . lin_s + gam_s
             fr = F / self.F0
             f2 = fr**2
-            qs = 1.0 / sbar2
-            lin_s = (self.ksA[None] + (2.0 - fr)[:, None] * self.ksa[None]
-                     - 2.0 * (fr - 1.0)[:, None] * self.ksphi[None])
-            gam_s = (self.gsA + 2.0 * (2.0 - fr) * self.gsa - 4.0 * (fr - 1.0) * self.gsphi
+            lin_s = ksA + (2.0 - fr)[:, None] * ksa - 2.0 * (fr - 1.0)[:, None] * ksphi
+            gam_s = (gsA + 2.0 * (2.0 - fr) * gsa - 4.0 * (fr - 1.0) * gsphi
                      + (2.0 - fr) ** 2 * b.A0 - 4.0 * (2.0 - fr) * (fr - 1.0) * b.s1
                      + 4.0 * (fr - 1.0) ** 2 * b.s0)
         else:
             f2 = np.ones(len(F))
-            qs = 1.0 / sbar2
-            lin_s = np.broadcast_to(self.ks, (len(F), self.n_lin))
-            gam_s = np.full(len(F), b.A0 + self.gs)
-        Q = Q + qs[:, None, None] * self.Ks[None] + self.P0[None]
+            lin_s = ksA + ksa
+            gam_s = b.A0 + gsA + 2.0 * gsa
+        Q = Q + qs[:, None, None] * Ks + self.P0[None]
         # Jacobian N sum_i log det E_i, linearised about E_i = f I (f = F / F0): the
         # calibration scales with the field, so that is where the conditional sits.
         # (About E_i = I instead, the log det's curvature along the scale is lost

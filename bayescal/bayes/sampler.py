@@ -200,7 +200,7 @@ def _diagnostics(draws):
 def run_until_converged(log_prob, x_map, cov, names, seed=0, nwalkers=None, chunk=200,
                         max_steps=200_000, max_seconds=300.0, rhat_max=1.01, ess_min=400,
                         tau_factor=30.0, max_kept=125, progress=False, init_scale=0.5,
-                        expand=None):
+                        expand=None, p0=None, moves=None):
     """Run emcee from a Laplace ball until converged or the budget is spent.
 
     Parameters
@@ -226,6 +226,10 @@ def run_until_converged(log_prob, x_map, cov, names, seed=0, nwalkers=None, chun
         Maps the sampled draws (chains, draws, n) to the full parameter draws
         (chains, draws, m) and an extra object kept in the result; the
         convergence check is made on the full draws.
+    p0 : ndarray (nwalkers, n), optional
+        Starting walkers (e.g. draws of an approximation); a Laplace ball otherwise.
+    moves : list of (emcee.moves.Move, float), optional
+        Default: a Student-t independence move from (x_map, cov) and the stretch move.
 
     Returns
     -------
@@ -235,11 +239,15 @@ def run_until_converged(log_prob, x_map, cov, names, seed=0, nwalkers=None, chun
 
     t0 = time.perf_counter()
     n = len(x_map)
-    nw = nwalkers or max(32, 2 * n + 2)
-    nw += nw % 2
     rng = np.random.default_rng(seed)
     L = np.linalg.cholesky(cov + 1e-300 * np.eye(n))
-    p0 = x_map + init_scale * rng.standard_normal((nw, n)) @ L.T
+    if p0 is None:
+        nw = nwalkers or max(32, 2 * n + 2)
+        nw += nw % 2
+        p0 = x_map + init_scale * rng.standard_normal((nw, n)) @ L.T
+    else:
+        p0 = np.array(p0, float)
+        nw = len(p0)
     bad = ~np.isfinite(log_prob(p0))
     shrink = 0.1
     for _ in range(60):  # keep every walker inside the support (bounded: never hang)
@@ -255,12 +263,12 @@ def run_until_converged(log_prob, x_map, cov, names, seed=0, nwalkers=None, chun
             raise CalibrationError("the posterior is zero at its starting point (the least-"
                                    "squares seed); the data cannot define this calibration")
         p0[bad] = x_map
-    sampler = emcee.EnsembleSampler(
-        nw, n, log_prob, vectorize=True,
-        moves=[(emcee.moves.MHMove(LaplaceProposal(x_map, cov, df=5.0, inflate=1.2)), 0.5),
-               (emcee.moves.StretchMove(), 0.5)],
-    )
-    sampler._random = np.random.mtrand.RandomState(int(rng.integers(2**31)))
+    if moves is None:
+        moves = [(emcee.moves.MHMove(LaplaceProposal(x_map, cov, df=5.0, inflate=1.2)), 0.5),
+                 (emcee.moves.StretchMove(), 0.5)]
+    sampler = emcee.EnsembleSampler(nw, n, log_prob, vectorize=True, moves=moves)
+    # emcee's public seeding: every move draws from the sampler's RandomState
+    sampler.random_state = np.random.RandomState(int(rng.integers(2**31))).get_state()
     state = p0
     steps = 0
     result = None

@@ -1,0 +1,310 @@
+"""The exact log posterior of every free parameter of the array, from moments of the data.
+
+Model (method.md section 7). Epoch k has one field vector B_k of magnitude F_k
+(``F_ref``, or the sampled site field F) and uniformly distributed direction;
+sensor i reports ``b_ik = M_i (x_ik - O_i) = B_k + e_ik``, ``e_ik ~ N(0, s_i^2 I)``.
+With ``w_i = 1 / s_i^2``, ``W = sum_i w_i`` and the noise-weighted mean
+``bbar_k = sum_i w_i b_ik / W``, integrating B_k over its sphere leaves per epoch
+
+- the *relative* term ``-1/2 sum_i w_i |b_ik - bbar_k|^2``, with the normaliser
+  ``-3 sum_i log s_i - 3/2 log W`` of the 3(S - 1) deviations;
+- the *scalar* term: the statistic ``r_k = (|bbar_k|^2 - F_k^2) / 2 F_k`` is
+  ``N(0, 1/W)`` (it equals the radial residual ``|bbar_k| - F_k`` to a
+  relative ``r_k / 2 F_k``, ~1e-5; the model is defined by this statistic),
+  plus ``-2 log F`` for the density of the field's direction on its sphere
+  when F is sampled;
+- the Jacobian ``sum_i log det M_i`` of the map from readings to fields.
+
+Nothing is linearised in the parameters. The moments are taken about a centre
+calibration (Mc_i, Oc_i) only for numerical accuracy: with the centre-calibrated
+epoch vectors ``u_k = [xh_ref,k, xh_ik - xh_ref,k (i != ref), 1]`` (d = 3S + 1,
+``xh_ik = Mc_i (x_ik - Oc_i) / F0``) every sensor's field is *exactly*
+``b_ik / F0 = xh_ref,k + H_i u_k`` with H_i an affine function of (M_i, O_i),
+so ``bbar_k / F0 = xh_ref,k + G u_k`` with ``G = sum_i w_i H_i / W`` and
+
+    2 f_k r_k = (|xh_ref,k|^2 - f_k^2) + u_k^T (J^T G + G^T J + G^T G) u_k,
+
+(``J = [I_3, 0]``, ``f = F / F0``): a polynomial of degree 2 in u_k and 4 in the
+parameters. The sum of ``r_k^2`` over epochs is then a fixed quadratic form
+``c^T Psi c`` in the coefficient vector ``c = [-(f^2 - 1), 1, vech(B)]`` with
+``Psi = sum_k q_k psi_k psi_k^T``, ``psi_k = [1, |xh_ref,k|^2 - f_k^2 or - 1,
+vech(u_k u_k^T)]`` (moments of the data up to 4th order, computed once), and the
+relative term is ``tr`` of the maps against ``Suu = sum_k u_k u_k^T``. Both are
+exact for any parameter value; about a centre near the mode every term summed
+is small, so there is no cancellation of large numbers. A log posterior
+evaluation costs the same for 1,000 or 1,000,000 epochs.
+:meth:`ExactModel.log_prob_naive` evaluates the same density epoch by epoch
+from the raw readings (no centre, no moments), for tests and the benchmark.
+
+Parameters (one flat vector per walker, :class:`bayescal.bayes.model.Layout`
+order): per sensor the offset O_i (nT, absolute), the matrix (reference: its
+six upper-triangular entries with the three diagonal ones as logs; every other
+sensor: nine entries), the log noise sd; the total field F (nT) when it is not
+recorded per epoch. Priors are those of :class:`bayescal.bayes.priors.Priors`
+on the physical quantities (with the log-diagonal's Jacobian).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from bayescal.bayes.model import Layout
+
+__all__ = ["ExactModel"]
+
+_IU = np.triu_indices(3)
+_REF_DIAG = np.array([0, 3, 5])   # positions of the diagonal in the upper-triangular entries
+
+
+class ExactModel:
+    """Exact log posterior of the full parameter vector, vectorised over walkers.
+
+    Parameters
+    ----------
+    readings : ndarray (N, S, 3)
+        Raw readings, nT.
+    F : ndarray (N,)
+        Total field per epoch (``F_ref``), or the site value repeated.
+    ref : int
+        Reference sensor.
+    centre : (ndarray (S, 3), ndarray (S, 3, 3))
+        Offsets and matrices about which the moments are taken (any calibration
+        near the posterior; it changes rounding only, not the density).
+    free_field : bool
+        Sample the total field F with prior ``field_prior``.
+    field_prior : (float, float)
+        Mean and sd (nT) of the total field.
+    priors : list of Priors
+    epoch_weights : ndarray (N,), optional
+        Fixed weights of the epochs' log likelihoods (robust down-weighting).
+    chunk : int
+        Epochs per block when forming the moments (bounds memory).
+    """
+
+    def __init__(self, readings, F, ref, centre, free_field, field_prior, priors,
+                 epoch_weights=None, chunk=20000):
+        x = np.asarray(readings, float)
+        N, S, _ = x.shape
+        self.N, self.S, self.ref = N, S, ref
+        self.layout = Layout(S, ref, free_field)
+        self.ndim = self.layout.ndim
+        self.names = list(self.layout.names)
+        for p in self.layout.matrix[ref][_REF_DIAG]:
+            self.names[p] = f"log {self.names[p]}"
+        self.free_field = free_field
+        self.field_prior = (float(field_prior[0]), float(field_prior[1]))
+        self.F0 = self.field_prior[0] if free_field else float(np.mean(F))
+        self.Oc = np.asarray(centre[0], float)
+        self.Mc = np.asarray(centre[1], float)
+        self.Mc_inv = np.linalg.inv(self.Mc)
+        self.priors = list(priors)
+        w = np.ones(N) if epoch_weights is None else np.asarray(epoch_weights, float)
+        self.epoch_weights = w
+        self.n_eff = float(w.sum())
+        self.others = [i for i in range(S) if i != ref]
+        d = self.dim = 3 * S + 1
+        self._iu = np.triu_indices(d)
+        self._mult = np.where(self._iu[0] == self._iu[1], 1.0, 2.0)
+        m = len(self._iu[0])
+        f = np.asarray(F, float) / self.F0
+        Suu = np.zeros((d, d))
+        Psi = np.zeros((m + 2, m + 2))
+        for c0 in range(0, N, chunk):
+            sl = slice(c0, c0 + chunk)
+            xr, u = self._u(x[sl])
+            ww = w[sl]
+            Suu += (u * ww[:, None]).T @ u
+            n = len(u)
+            psi = np.empty((n, m + 2))
+            psi[:, 0] = 1.0
+            if free_field:
+                psi[:, 1] = np.sum(xr**2, axis=1) - 1.0
+                q = ww / 4.0
+            else:
+                psi[:, 1] = np.sum(xr**2, axis=1) - f[sl] ** 2
+                q = ww / (4.0 * f[sl] ** 2)
+            psi[:, 2:] = u[:, self._iu[0]] * u[:, self._iu[1]]
+            Psi += (psi * q[:, None]).T @ psi
+        self.Suu, self.Psi = Suu, Psi
+        self._x = x
+        self._F = np.asarray(F, float)
+        self._f = f
+
+    # ----------------------------------------------------------------- geometry
+    def _u(self, x):
+        """Centre-calibrated reference (n, 3) and the epoch vectors u (n, 3S + 1)."""
+        xh = np.einsum("sab,nsb->nsa", self.Mc, x - self.Oc[None]) / self.F0
+        xr = xh[:, self.ref]
+        parts = [xr] + [xh[:, i] - xr for i in self.others] + [np.ones((len(x), 1))]
+        return xr, np.hstack(parts)
+
+    def _H(self, off, M):
+        """Maps H_i (W, S, 3, d) with ``b_ik / F0 = xh_ref,k + H_i u_k`` exactly."""
+        W = M.shape[0]
+        H = np.zeros((W, self.S, 3, self.dim))
+        Eh = np.einsum("wsab,sbc->wsac", M, self.Mc_inv)
+        c = np.einsum("wsab,wsb->wsa", M, self.Oc[None] - off) / self.F0
+        eye = np.eye(3)
+        for i in range(self.S):
+            H[:, i, :, :3] = Eh[:, i] - eye
+            if i != self.ref:
+                j = 3 + 3 * self.others.index(i)
+                H[:, i, :, j:j + 3] = Eh[:, i]
+            H[:, i, :, -1] = c[:, i]
+        return H
+
+    # ----------------------------------------------------------------- parameters
+    def unpack(self, theta):
+        """Offsets (W, S, 3) nT, matrices (W, S, 3, 3), noise sds (W, S) nT, field (W,)."""
+        th = np.atleast_2d(np.asarray(theta, float))
+        W = th.shape[0]
+        L = self.layout
+        M = np.zeros((W, self.S, 3, 3))
+        for i in range(self.S):
+            if i == self.ref:
+                e = th[:, L.matrix[i]].copy()
+                e[:, _REF_DIAG] = np.exp(np.clip(e[:, _REF_DIAG], -50, 50))
+                M[:, i, _IU[0], _IU[1]] = e
+            else:
+                M[:, i] = th[:, L.matrix[i]].reshape(W, 3, 3)
+        off = np.stack([th[:, L.offset[i]] for i in range(self.S)], axis=1)
+        sig = np.exp(np.clip(th[:, L.lognoise], -100, 100))
+        F = th[:, L.field] if L.free_field else np.full(W, self.F0)
+        return off, M, sig, F
+
+    def pack(self, offsets, matrices, noise, field=None):
+        """Flat parameter vectors (W, ndim) of calibrations (inverse of :meth:`unpack`).
+
+        ``offsets`` (W, S, 3), ``matrices`` (W, S, 3, 3), ``noise`` (W, S) and
+        ``field`` (W,); one calibration without the leading axis gives (ndim,).
+        """
+        single = np.ndim(noise) == 1
+        off = np.asarray(offsets, float).reshape(-1, self.S, 3)
+        M = np.asarray(matrices, float).reshape(-1, self.S, 3, 3)
+        sig = np.asarray(noise, float).reshape(-1, self.S)
+        W = len(sig)
+        L = self.layout
+        th = np.zeros((W, L.ndim))
+        for i in range(self.S):
+            th[:, L.offset[i]] = off[:, i]
+            if i == self.ref:
+                e = M[:, i, _IU[0], _IU[1]].copy()
+                e[:, _REF_DIAG] = np.log(e[:, _REF_DIAG])
+                th[:, L.matrix[i]] = e
+            else:
+                th[:, L.matrix[i]] = M[:, i].reshape(W, 9)
+            th[:, L.lognoise[i]] = np.log(sig[:, i])
+        if L.free_field:
+            th[:, L.field] = self.F0 if field is None else np.asarray(field, float).reshape(-1)
+        return th[0] if single else th
+
+    # ----------------------------------------------------------------- densities
+    def log_prior(self, off, M, sig, F):
+        """Log prior density in the sampled parameterisation (up to a constant)."""
+        lp = np.zeros(M.shape[0])
+        eye = np.eye(3)
+        for i, p in enumerate(self.priors):
+            lp -= 0.5 * np.sum((off[:, i] / p.offset_sd_nT) ** 2, axis=1)
+            sd_d, sd_o = p.entry_sd()
+            dm = M[:, i] - eye
+            diag = np.einsum("wii->wi", dm)
+            lp -= 0.5 * np.sum(diag**2, axis=1) / sd_d**2
+            lp -= 0.5 * (np.sum(dm**2, axis=(1, 2)) - np.sum(diag**2, axis=1)) / sd_o**2
+            z = (np.log(sig[:, i]) - np.log(p.noise_median_nT)) / p.noise_log_sd
+            lp -= 0.5 * z**2
+        # the reference's diagonal is sampled as logs: Jacobian d M_jj / d log M_jj
+        lp += np.sum(np.log(np.einsum("wii->wi", M[:, self.ref])), axis=1)
+        if self.free_field:
+            lp -= 0.5 * ((F - self.field_prior[0]) / self.field_prior[1]) ** 2
+        return lp
+
+    def _norm(self, s, Wt, F):
+        """Normalisers and Jacobian that do not depend on the epochs' values, per walker."""
+        n = self.n_eff
+        out = -3.0 * n * np.log(s).sum(axis=1) - 1.5 * n * np.log(Wt) + 0.5 * n * np.log(Wt)
+        if self.free_field:
+            out = out - 2.0 * n * np.log(F / self.F0)
+        return out
+
+    def log_likelihood(self, off, M, sig, F):
+        """Exact log likelihood (up to a constant) from the moments, per walker."""
+        s = sig / self.F0
+        w = 1.0 / s**2
+        Wt = w.sum(axis=1)
+        H = self._H(off, M)
+        HS = np.einsum("wsab,bc->wsac", H, self.Suu)
+        t1 = np.einsum("ws,wsac,wsac->w", w, HS, H)
+        Hw = np.einsum("ws,wsab->wab", w, H)
+        t2 = np.einsum("wab,bc,wac->w", Hw, self.Suu, Hw, optimize=True) / Wt
+        rel = -0.5 * (t1 - t2)
+        G = Hw / Wt[:, None, None]                                  # (W, 3, d)
+        B = np.einsum("wab,wac->wbc", G, G)
+        B[:, :3, :] += G
+        B[:, :, :3] += G.transpose(0, 2, 1)
+        nW = len(w)
+        c = np.empty((nW, self.Psi.shape[0]))
+        c[:, 1] = 1.0
+        if self.free_field:
+            f = F / self.F0
+            c[:, 0] = -(f**2 - 1.0)
+        else:
+            f = np.ones(nW)
+            c[:, 0] = 0.0
+        c[:, 2:] = B[:, self._iu[0], self._iu[1]] * self._mult
+        ssq = np.einsum("wi,ij,wj->w", c, self.Psi, c, optimize=True) / f**2
+        scal = -0.5 * Wt * ssq
+        _, logdet = np.linalg.slogdet(M)
+        return rel + scal + self.n_eff * logdet.sum(axis=1) + self._norm(s, Wt, F)
+
+    def _support(self, th, M, sig, F):
+        ok = np.all(np.isfinite(th), axis=1)
+        ok &= np.all(np.linalg.det(M) > 0, axis=1)
+        ok &= np.all((sig > 1e-9 * self.F0) & (sig < self.F0), axis=1)
+        if self.free_field:
+            ok &= F > 0
+        return ok
+
+    def log_prob(self, theta):
+        """Log posterior of walkers theta (W, ndim) or (ndim,); -inf outside the support."""
+        th = np.atleast_2d(np.asarray(theta, float))
+        off, M, sig, F = self.unpack(th)
+        ok = self._support(th, M, sig, F)
+        out = np.full(th.shape[0], -np.inf)
+        if ok.any():
+            k = np.flatnonzero(ok)
+            with np.errstate(all="ignore"):
+                out[k] = (self.log_likelihood(off[k], M[k], sig[k], F[k])
+                          + self.log_prior(off[k], M[k], sig[k], F[k]))
+        out[~np.isfinite(out)] = -np.inf
+        return out if np.ndim(theta) == 2 else float(out[0])
+
+    def log_prob_naive(self, theta, block=8):
+        """The same log posterior evaluated epoch by epoch from the raw readings.
+
+        Every epoch's calibrated vectors ``M_i (x_ik - O_i)`` are formed, their
+        noise-weighted mean, the relative and scalar terms summed over the
+        epochs; vectorised over blocks of walkers (the cost grows with N).
+        """
+        th = np.atleast_2d(np.asarray(theta, float))
+        out = np.full(th.shape[0], -np.inf)
+        x, om = self._x, self.epoch_weights
+        for b0 in range(0, th.shape[0], block):
+            sl = slice(b0, b0 + block)
+            off, M, sig, F = self.unpack(th[sl])
+            ok = self._support(th[sl], M, sig, F)
+            s = sig / self.F0
+            w = 1.0 / s**2
+            Wt = w.sum(axis=1)
+            b = np.einsum("wsab,wnsb->wnsa", M, x[None] - off[:, None]) / self.F0
+            bbar = np.einsum("ws,wnsa->wna", w, b) / Wt[:, None, None]
+            dev = np.sum((b - bbar[:, :, None]) ** 2, axis=3)
+            rel = -0.5 * np.einsum("n,ws,wns->w", om, w, dev)
+            fk = (F / self.F0)[:, None] if self.free_field else self._f[None]
+            r = (np.sum(bbar**2, axis=2) - fk**2) / (2.0 * fk)
+            scal = -0.5 * Wt * (r**2 @ om)
+            _, logdet = np.linalg.slogdet(M)
+            with np.errstate(all="ignore"):
+                v = (rel + scal + self.n_eff * logdet.sum(axis=1) + self._norm(s, Wt, F)
+                     + self.log_prior(off, M, sig, F))
+            out[sl] = np.where(ok & np.isfinite(v), v, -np.inf)
+        return out if np.ndim(theta) == 2 else float(out[0])
