@@ -128,6 +128,39 @@ def _per_draw_residuals(model, x, F, off, M, sig, positions, mask, field=None):
     return tmi, trms, floor
 
 
+def _centred(x, F, ref, start, free, fprior, priors, robust, iters=4):
+    """Robust weights, centre calibration and Laplace fit of the collapsed marginal.
+
+    The moments are re-centred at each estimate (the collapsed model is exact to
+    second order about its centre). Returns a dict: ``mm`` (MarginalModel about
+    the final centre), ``phi_map``, ``cov``, ``off``, ``M``, ``sig``, ``Fc``, ``weights``.
+    """
+    off, M = start.offsets, start.matrices
+    sig = np.maximum(start.noise, 1e-6 * fprior[0])
+    Fc = fprior[0] if free else float(np.mean(F))
+    weights = np.ones(len(x))
+    base = ArrayModel(x, F, ref, (off, M), free, fprior, priors, mean_weights=1 / sig**2)
+    for it in range(iters):
+        if robust and it < iters - 1:
+            e2, dof = base.epoch_residuals(off, M, sig, Fc)
+            weights = robust_weights(e2, dof)
+        base = base.recentred(off, M, epoch_weights=weights, mean_weights=1 / sig**2)
+        mm = MarginalModel(base)
+        phi0 = np.concatenate([np.log(sig), [Fc] if free else []])
+        phi_map, cov = laplace(mm.log_prob, phi0, _phi_scale(mm, sig))
+        o, Mm = mm.conditional(phi_map[None])
+        off, M = o[0], Mm[0]
+        sig, Fv = mm.split(phi_map)
+        sig, Fc = sig[0], float(Fv[0])
+        if not (np.all(np.isfinite(off)) and np.all(np.isfinite(M)) and np.all(np.isfinite(sig))):
+            raise ValueError("non-finite centre")
+    base = base.recentred(off, M)
+    mm = MarginalModel(base)
+    phi_map, cov = laplace(mm.log_prob, phi_map, np.sqrt(np.diag(cov)))
+    return {"mm": mm, "phi_map": phi_map, "cov": cov, "off": off, "M": M, "sig": sig, "Fc": Fc,
+            "weights": weights}
+
+
 def _expand_exact(exact, th):
     """Draws (C, D, ndim) of the exact model as [log noise, F, offsets, matrices] and parts."""
     C, D, _ = th.shape
@@ -148,7 +181,8 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
     import emcee
 
     t0 = time.perf_counter()
-    imp = importance_sample(mm, exact, phi_map, cov, n=n_importance, rng=rng)
+    imp = importance_sample(mm, exact, phi_map, cov, n=n_importance, rng=rng,
+                            ess_min=opts["ess_min"], n_max=10 * n_importance)
     if path != "mcmc" and imp.ok and imp.ess >= opts["ess_min"]:
         n_out = 4 * (min(4000, len(imp.theta)) // 4)
         idx = imp.resample(n_out, rng)
@@ -180,17 +214,34 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
             start = imp.theta[int(np.argmax(np.where(good, imp.log_p, -np.inf)))]
         scale = np.sqrt(np.diag(imp.moments()[1])) if good.sum() > nd else np.maximum(
             1e-6, 1e-4 * np.abs(start))
-        mean, tcov = laplace(exact.log_prob, start, np.maximum(scale, 1e-12))
+        try:
+            with np.errstate(all="ignore"):
+                mean, tcov = laplace(exact.log_prob, start, np.maximum(scale, 1e-12))
+        except (np.linalg.LinAlgError, ValueError):
+            mean, tcov = start, np.diag(np.maximum(scale, 1e-12) ** 2)
         p0 = None
-    w, v = np.linalg.eigh(0.5 * (tcov + tcov.T))
-    tcov = (v * np.maximum(w, 1e-12 * max(w.max(), 1e-300))) @ v.T
-    moves = [(emcee.moves.MHMove(LaplaceProposal(mean, tcov, df=5.0, inflate=1.2)), 0.4),
-             (emcee.moves.DEMove(), 0.3), (emcee.moves.StretchMove(), 0.3)]
-    res = run_until_converged(exact.log_prob, mean, tcov, pnames, seed=seed, nwalkers=nw,
-                              max_steps=opts["max_steps"], max_seconds=opts["max_seconds"],
-                              rhat_max=opts["rhat_max"], ess_min=opts["ess_min"],
-                              progress=opts["progress"], max_kept=max(10, 4000 // nw),
-                              expand=lambda th: _expand_exact(exact, th), p0=p0, moves=moves)
+    budget = dict(rhat_max=opts["rhat_max"], ess_min=opts["ess_min"],
+                  progress=opts["progress"], max_kept=max(10, 4000 // nw),
+                  expand=lambda th: _expand_exact(exact, th))
+    res = None
+    for rnd in range(4):
+        # rounds 0-2 tune the independence proposal to the walkers (burn-in: their
+        # draws are discarded); the last round keeps it fixed and runs to convergence
+        w, v = np.linalg.eigh(0.5 * (tcov + tcov.T))
+        tcov = (v * np.maximum(w, 1e-12 * max(w.max(), 1e-300))) @ v.T
+        moves = [(emcee.moves.MHMove(LaplaceProposal(mean, tcov, df=5.0, inflate=1.2)), 0.4),
+                 (emcee.moves.DEMove(), 0.3), (emcee.moves.StretchMove(), 0.3)]
+        final = rnd == 3 or (res is not None and res.acceptance > 0.3)
+        left = opts["max_seconds"] - (time.perf_counter() - t0)
+        res = run_until_converged(exact.log_prob, mean, tcov, pnames, seed=seed + rnd,
+                                  nwalkers=nw, max_steps=opts["max_steps"] if final else 2000,
+                                  max_seconds=max(left, 1.0) if final else max(left / 4, 1.0),
+                                  p0=p0, moves=moves, **budget)
+        if final or res.converged:   # each round is a valid chain with a fixed proposal
+            break
+        flat = res.phi[:, res.phi.shape[1] // 2:].reshape(-1, nd)
+        mean, tcov = flat.mean(axis=0), np.cov(flat.T)
+        p0 = res.phi[:, -1]
     res.seconds = time.perf_counter() - t0
     return res, imp, "mcmc"
 
@@ -276,38 +327,39 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
         ls_r = calibrate_ls(x, F, ref, names, loss="soft_l1")
         ls = ls_r if np.all(np.isfinite(ls_r.noise)) else ls
     seed_warn = []
-    if _implausible_seed(ls, priors):
+    cands = []
+    for kind, start in (("ls", ls), ("prior", _prior_seed(ls, priors))):
+        if kind == "prior" and not _implausible_seed(ls, priors):
+            continue
+        try:
+            with np.errstate(all="ignore"):
+                cands.append((kind, _centred(x, F, ref, start, free, fprior, priors, robust)))
+        except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+            continue   # this start leads nowhere; the other one may
+    if not cands:
+        from bayescal.errors import CalibrationError
+
+        raise CalibrationError("the posterior could not be located from the least-squares seed "
+                               "nor from the prior's centre; the data cannot define this "
+                               "calibration")
+    if len(cands) > 1:
+        # the start whose mode the EXACT posterior prefers (the same epoch weights for both)
+        w_common = np.minimum(cands[0][1]["weights"], cands[1][1]["weights"])
+        lps = []
+        for _, c in cands:
+            ex = ExactModel(x, F, ref, (c["off"], c["M"]), free, fprior, priors,
+                            epoch_weights=w_common)
+            lps.append(ex.log_prob(ex.pack(c["off"], c["M"], c["sig"], c["Fc"])))
+        cands = [cands[int(np.argmax(lps))]]
+    kind, c = cands[0]
+    if kind == "prior":
         # the two-stage fit breaks where the attitudes do not span the sphere (a planar
-        # turn puts the ellipsoid's centre anywhere along the missing axis); the joint
-        # model, linearised about its centre, then converges about a wrong point. Start
-        # from the prior's centre instead and let the re-centring below find the mode.
-        ls = _prior_seed(ls, priors)
+        # turn puts the ellipsoid's centre anywhere along the missing axis)
         seed_warn.append("seed: the least-squares calibration is implausible under the prior "
                          "(the attitudes do not determine it); the posterior was started from "
                          "the prior's centre instead")
-    off = ls.offsets
-    M = ls.matrices
-    sig = np.maximum(ls.noise, 1e-6 * fprior[0])
-    Fc = fprior[0] if free else float(np.mean(F))
-    weights = np.ones(len(x))
-    base = ArrayModel(x, F, ref, (off, M), free, fprior, priors, mean_weights=1 / sig**2)
-    for it in range(3):
-        if robust and it < 2:
-            e2, dof = base.epoch_residuals(off, M, sig, Fc)
-            weights = robust_weights(e2, dof)
-        # re-centre the moments at the current estimate (the scalar term is exact
-        # to second order about the centre)
-        base = base.recentred(off, M, epoch_weights=weights, mean_weights=1 / sig**2)
-        mm = MarginalModel(base)
-        phi0 = np.concatenate([np.log(sig), [Fc] if free else []])
-        phi_map, cov = laplace(mm.log_prob, phi0, _phi_scale(mm, sig))
-        o, Mm = mm.conditional(phi_map[None])
-        off, M = o[0], Mm[0]
-        sig, Fv = mm.split(phi_map)
-        sig, Fc = sig[0], float(Fv[0])
-    base = base.recentred(off, M)
-    mm = MarginalModel(base)
-    phi_map, cov = laplace(mm.log_prob, phi_map, np.sqrt(np.diag(cov)))
+    mm, phi_map, cov, weights = c["mm"], c["phi_map"], c["cov"], c["weights"]
+    off, M = c["off"], c["M"]
     rng = np.random.default_rng(seed)
     exact = ExactModel(x, F, ref, (off, M), free, fprior, priors, epoch_weights=weights)
     pnames = ([f"log_noise[{s}]" for s in names] + (["field"] if free else [])
@@ -324,7 +376,7 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
     keep = weights >= 0.5
     if keep.sum() < 10:
         keep = np.ones(len(weights), bool)
-    tmi, trms, floor = _per_draw_residuals(base, x, F, off, M, sig, array.positions, keep,
+    tmi, trms, floor = _per_draw_residuals(mm.base, x, F, off, M, sig, array.positions, keep,
                                            field=Fd if free else None)
     q = {"offset_nT": off, "matrix": M, "noise_nT": sig, "field_total_nT": Fd, **der,
          "tmi_rms_nT": tmi, "tensor_rms_nT_per_m": trms, "tensor_noise_floor_nT_per_m": floor}

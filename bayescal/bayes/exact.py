@@ -37,11 +37,14 @@ evaluation costs the same for 1,000 or 1,000,000 epochs.
 from the raw readings (no centre, no moments), for tests and the benchmark.
 
 Parameters (one flat vector per walker, :class:`bayescal.bayes.model.Layout`
-order): per sensor the offset O_i (nT, absolute), the matrix (reference: its
+order): per sensor the offset as ``c_i = M_i O_i`` (nT; then every calibrated
+field ``b_ik = M_i x_ik - c_i`` is linear in the parameters, so the ridges that
+poor attitude coverage leaves, e.g. ``k_z (x_z - O_z)`` on a turntable, are
+straight lines for the sampler, not hyperbolas), the matrix (reference: its
 six upper-triangular entries with the three diagonal ones as logs; every other
 sensor: nine entries), the log noise sd; the total field F (nT) when it is not
 recorded per epoch. Priors are those of :class:`bayescal.bayes.priors.Priors`
-on the physical quantities (with the log-diagonal's Jacobian).
+on the physical quantities (with the Jacobians of the log diagonal and of c_i).
 """
 
 from __future__ import annotations
@@ -54,6 +57,13 @@ __all__ = ["ExactModel"]
 
 _IU = np.triu_indices(3)
 _REF_DIAG = np.array([0, 3, 5])   # positions of the diagonal in the upper-triangular entries
+
+
+def _singular_guard(M):
+    """Zero, except the identity where a matrix is singular (outside the support anyway)."""
+    with np.errstate(all="ignore"):
+        bad = ~(np.abs(np.linalg.det(np.where(np.isfinite(M), M, 0.0))) > 0)
+    return bad[..., None, None] * np.eye(3)
 
 
 class ExactModel:
@@ -91,6 +101,9 @@ class ExactModel:
         self.names = list(self.layout.names)
         for p in self.layout.matrix[ref][_REF_DIAG]:
             self.names[p] = f"log {self.names[p]}"
+        for i in range(S):
+            for a, p in zip("xyz", self.layout.offset[i], strict=True):
+                self.names[p] = f"(M O)[{i},{a}]"
         self.free_field = free_field
         self.field_prior = (float(field_prior[0]), float(field_prior[1]))
         self.F0 = self.field_prior[0] if free_field else float(np.mean(F))
@@ -167,7 +180,10 @@ class ExactModel:
                 M[:, i, _IU[0], _IU[1]] = e
             else:
                 M[:, i] = th[:, L.matrix[i]].reshape(W, 3, 3)
-        off = np.stack([th[:, L.offset[i]] for i in range(self.S)], axis=1)
+        c = np.stack([th[:, L.offset[i]] for i in range(self.S)], axis=1)
+        with np.errstate(all="ignore"):
+            off = np.linalg.solve(np.where(np.isfinite(M), M, 0.0) + _singular_guard(M),
+                                  c[..., None])[..., 0]
         sig = np.exp(np.clip(th[:, L.lognoise], -100, 100))
         F = th[:, L.field] if L.free_field else np.full(W, self.F0)
         return off, M, sig, F
@@ -185,11 +201,13 @@ class ExactModel:
         W = len(sig)
         L = self.layout
         th = np.zeros((W, L.ndim))
+        c = np.einsum("wsab,wsb->wsa", M, off)
         for i in range(self.S):
-            th[:, L.offset[i]] = off[:, i]
+            th[:, L.offset[i]] = c[:, i]
             if i == self.ref:
                 e = M[:, i, _IU[0], _IU[1]].copy()
-                e[:, _REF_DIAG] = np.log(e[:, _REF_DIAG])
+                with np.errstate(all="ignore"):
+                    e[:, _REF_DIAG] = np.log(e[:, _REF_DIAG])
                 th[:, L.matrix[i]] = e
             else:
                 th[:, L.matrix[i]] = M[:, i].reshape(W, 9)
@@ -212,8 +230,10 @@ class ExactModel:
             lp -= 0.5 * (np.sum(dm**2, axis=(1, 2)) - np.sum(diag**2, axis=1)) / sd_o**2
             z = (np.log(sig[:, i]) - np.log(p.noise_median_nT)) / p.noise_log_sd
             lp -= 0.5 * z**2
-        # the reference's diagonal is sampled as logs: Jacobian d M_jj / d log M_jj
+        # the reference's diagonal is sampled as logs: Jacobian d M_jj / d log M_jj; the
+        # offsets as c_i = M_i O_i: Jacobian |d O_i / d c_i| = 1 / det M_i
         lp += np.sum(np.log(np.einsum("wii->wi", M[:, self.ref])), axis=1)
+        lp -= np.sum(np.log(np.abs(np.linalg.det(M))), axis=1)
         if self.free_field:
             lp -= 0.5 * ((F - self.field_prior[0]) / self.field_prior[1]) ** 2
         return lp
@@ -258,7 +278,8 @@ class ExactModel:
 
     def _support(self, th, M, sig, F):
         ok = np.all(np.isfinite(th), axis=1)
-        ok &= np.all(np.linalg.det(M) > 0, axis=1)
+        with np.errstate(all="ignore"):
+            ok &= np.all(np.linalg.det(np.where(np.isfinite(M), M, 0.0)) > 0, axis=1)
         ok &= np.all((sig > 1e-9 * self.F0) & (sig < self.F0), axis=1)
         if self.free_field:
             ok &= F > 0

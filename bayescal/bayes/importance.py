@@ -153,9 +153,12 @@ def _conditional(mm, phi):
 
 
 def _jacobian(M, ref):
-    """log |d lin / d theta|: (E, c) -> (M, O) and the reference's log diagonal."""
-    _, logdet = np.linalg.slogdet(M)
-    return logdet.sum(axis=1) + np.sum(np.log(np.abs(np.einsum("wii->wi", M[:, ref]))), axis=1)
+    """log |d lin / d theta| of the map to the exact model's parameters.
+
+    (E_i, c_i) -> (M_i, M_i O_i) is linear (constant Jacobian); the reference's
+    diagonal is sampled as logs.
+    """
+    return np.sum(np.log(np.abs(np.einsum("wii->wi", M[:, ref]))), axis=1)
 
 
 def collapsed_exact_marginal(mm, exact):
@@ -189,7 +192,8 @@ def collapsed_exact_marginal(mm, exact):
     return log_marg
 
 
-def importance_sample(mm, exact, phi_map, cov, n=4000, rng=None, df=20.0, batch=1000):
+def importance_sample(mm, exact, phi_map, cov, n=4000, rng=None, df=20.0, batch=1000,
+                      ess_min=0.0, n_max=None):
     """Independent draws of the collapsed approximation, weighted against the exact posterior.
 
     Parameters
@@ -207,6 +211,9 @@ def importance_sample(mm, exact, phi_map, cov, n=4000, rng=None, df=20.0, batch=
     rng : numpy Generator
     df : float
         Degrees of freedom of the Student-t over (log noise sds, F).
+    ess_min, n_max : float, int
+        While k-hat is below its threshold but the importance ESS below
+        ``ess_min``, ``n`` more draws are made, up to ``n_max`` in all.
 
     Returns
     -------
@@ -227,13 +234,42 @@ def importance_sample(mm, exact, phi_map, cov, n=4000, rng=None, df=20.0, batch=
                 phi_map, cov = pm2, cov2
         except (np.linalg.LinAlgError, ValueError):
             pass
+    n_max = n if n_max is None else max(n, int(n_max))
+    thetas, lqs = [], []
+    failed = 0
+    res = None
+    while True:
+        th, lq, fl = _draws(mm, exact, phi_map, cov, n, df, rng, batch)
+        thetas.append(th)
+        lqs.append(lq)
+        failed += fl
+        res = _weigh(exact, np.vstack(thetas), np.concatenate(lqs), failed)
+        total = sum(len(t) for t in thetas) + failed
+        if not res.ok or res.ess >= ess_min or total + n > n_max:
+            return res
+
+
+def _weigh(exact, theta, log_q, failed):
+    """PSIS of draws theta with approximate log density log_q against the exact posterior."""
+    if len(theta) == 0:
+        return ImportanceResult(theta, np.zeros(0), np.zeros(0), np.zeros(0), np.inf,
+                                khat_threshold(max(failed, 10)), 0.0, failed)
+    log_p = exact.log_prob(theta)
+    lr = np.where(np.isfinite(log_q), log_p - log_q, -np.inf)
+    log_w, khat, ess = psis(lr)
+    return ImportanceResult(theta, log_p, log_q, log_w, khat, khat_threshold(len(theta)), ess,
+                            failed)
+
+
+def _draws(mm, exact, phi_map, cov, n, df, rng, batch):
+    """n draws of the approximation: exact-model parameters, their log q, and failures."""
     phi, log_q_phi = _draw_phi(np.asarray(phi_map, float), np.asarray(cov, float), n, df, rng)
     if mm.free_field:
         bad = phi[:, mm.S] <= 0
         phi[bad, mm.S] = phi_map[mm.S]
+    ref = exact.ref
     thetas, lqs = [], []
     failed = 0
-    ref = exact.ref
     for b0 in range(0, n, batch):
         ph, lq = phi[b0:b0 + batch], log_q_phi[b0:b0 + batch]
         with np.errstate(all="ignore"):
@@ -248,19 +284,9 @@ def importance_sample(mm, exact, phi_map, cov, n=4000, rng=None, df=20.0, batch=
         lq_lin = np.sum(np.log(np.einsum("wii->wi", L)), axis=1) - 0.5 * np.sum(z**2, axis=1)
         O, M = mm.to_physical(lin)
         with np.errstate(all="ignore"):
-            # (E, c) -> (M, O): O = Oc - F0 M^-1 c has |dO/dc| = F0^3 / det M, and the
-            # reference's diagonal is sampled as logs
             jac = _jacobian(M, ref)
         thetas.append(exact.pack(O, M, sig, F))
         lqs.append(lq + lq_lin + jac)
     if not thetas:
-        th = np.zeros((0, exact.ndim))
-        return ImportanceResult(th, np.zeros(0), np.zeros(0), np.zeros(0), np.inf,
-                                khat_threshold(n), 0.0, failed)
-    theta = np.vstack(thetas)
-    log_q = np.concatenate(lqs)
-    log_p = exact.log_prob(theta)
-    lr = np.where(np.isfinite(log_q), log_p - log_q, -np.inf)
-    log_w, khat, ess = psis(lr)
-    return ImportanceResult(theta, log_p, log_q, log_w, khat, khat_threshold(len(theta)), ess,
-                            failed)
+        return np.zeros((0, exact.ndim)), np.zeros(0), failed
+    return np.vstack(thetas), np.concatenate(lqs), failed
