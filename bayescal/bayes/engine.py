@@ -170,6 +170,15 @@ def _expand_exact(exact, th):
     return np.concatenate(parts, axis=1).reshape(C, D, -1), (off, M, sig, F)
 
 
+def _regularised(cov):
+    """A covariance made positive definite on the correlation scale (the parameters' units
+    differ by 10 orders of magnitude, so clipping raw eigenvalues would not do)."""
+    cov = 0.5 * (cov + cov.T)
+    sd = np.sqrt(np.maximum(np.diag(cov), 1e-300))
+    w, v = np.linalg.eigh(cov / np.outer(sd, sd))
+    return np.outer(sd, sd) * ((v * np.maximum(w, 1e-9)) @ v.T)
+
+
 def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importance, opts):
     """PSIS-checked collapsed approximation, or emcee on the exact posterior.
 
@@ -227,10 +236,9 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
     for rnd in range(4):
         # rounds 0-2 tune the independence proposal to the walkers (burn-in: their
         # draws are discarded); the last round keeps it fixed and runs to convergence
-        w, v = np.linalg.eigh(0.5 * (tcov + tcov.T))
-        tcov = (v * np.maximum(w, 1e-12 * max(w.max(), 1e-300))) @ v.T
-        moves = [(emcee.moves.MHMove(LaplaceProposal(mean, tcov, df=5.0, inflate=1.2)), 0.4),
-                 (emcee.moves.DEMove(), 0.3), (emcee.moves.StretchMove(), 0.3)]
+        tcov = _regularised(tcov)
+        moves = [(emcee.moves.MHMove(LaplaceProposal(mean, tcov, df=30.0, inflate=1.1)), 0.5),
+                 (emcee.moves.DEMove(), 0.3), (emcee.moves.StretchMove(), 0.2)]
         final = rnd == 3 or (res is not None and res.acceptance > 0.3)
         left = opts["max_seconds"] - (time.perf_counter() - t0)
         res = run_until_converged(exact.log_prob, mean, tcov, pnames, seed=seed + rnd,

@@ -27,6 +27,9 @@ def add_arguments(p):
                    help="sampling budget in seconds (default 300)")
     p.add_argument("--max-steps", type=int, default=200_000,
                    help="sampling budget in ensemble steps (default 200000)")
+    p.add_argument("--posterior-path", choices=("auto", "mcmc"), default="auto",
+                   help="auto: the PSIS-checked Gaussian approximation when k-hat allows, "
+                        "emcee on the exact posterior otherwise (default); mcmc: always emcee")
     p.add_argument("--no-robust", action="store_true",
                    help="Gaussian likelihood for every epoch (no spike down-weighting)")
     p.add_argument("--static", metavar="STATIC.csv",
@@ -48,7 +51,7 @@ def run(args):
     opts = {}
     if args.method == "bayes":
         opts = {"max_seconds": args.max_seconds, "max_steps": args.max_steps,
-                "robust": not args.no_robust}
+                "robust": not args.no_robust, "path": args.posterior_path}
     cal, posterior = calibrate(rec, array, method=args.method, seed=args.seed,
                                progress=sys.stderr.isatty(), static=static, **opts)
     cal_path = os.path.join(args.output, "calibration.json")

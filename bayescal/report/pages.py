@@ -303,7 +303,10 @@ def residual_pages(doc, cal, recording, per_page=6):
 
 def _diag_table(p, cal):
     d = cal.diagnostics or {}
-    keys = [("method", "method"), ("converged", "converged"), ("rhat_max", "R-hat max"),
+    keys = [("method", "method"), ("converged", "converged"),
+            ("posterior_path", "posterior path (psis: checked Gaussian; mcmc: exact emcee)"),
+            ("psis_khat", "PSIS k-hat of the Gaussian"), ("psis_khat_threshold", "k-hat threshold"),
+            ("rhat_max", "R-hat max"),
             ("ess_bulk_min", "bulk ESS min"), ("ess_tail_min", "tail ESS min"),
             ("draws", "draws"), ("seconds", "seconds")]
     rows = [[lab, str(d[k]) if isinstance(d.get(k), str | bool) else fmt(d.get(k), "{:.4g}")]

@@ -284,7 +284,7 @@ def test_cli_starved_budget_exit_3(cross, tmp_path, capsys):
     out = tmp_path / "out"
     capsys.readouterr()
     rc = cli(["calibrate", str(rec), "--array", str(cross.path), "-o", str(out), "--no-report",
-              "--max-steps", "1", "--seed", "1"])
+              "--max-steps", "1", "--seed", "1", "--posterior-path", "mcmc"])
     err = capsys.readouterr().err
     assert rc == 3, err
     js = json.loads((out / "calibration.json").read_text())

@@ -1,0 +1,163 @@
+"""The exact full-parameter posterior: moments against epochs, PSIS, and the sampler against
+a naive per-epoch emcee run of the same model; MEMS-sized errors must not crash."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bayescal.bayes.engine import sample_posterior
+from bayescal.bayes.exact import ExactModel
+from bayescal.bayes.importance import khat_threshold, psis
+from bayescal.bayes.priors import priors_for
+from bayescal.calib.twostage import calibrate_ls
+from bayescal.io.arrayfile import read_array
+from bayescal.pipeline import calibrate
+from bayescal.simulate import draw_errors, simulate
+
+PAIR = """name = "pair"
+reference = "a"
+sensor_type = "fluxgate"
+[field]
+total_nT = 50000.0
+sd_nT = 20.0
+inclination_deg = 60.0
+[[sensors]]
+name = "a"
+position_m = [0.1, 0.0, 0.0]
+[[sensors]]
+name = "b"
+position_m = [-0.1, 0.0, 0.0]
+"""
+
+
+@pytest.fixture(scope="module")
+def cross(request):
+    return read_array(request.config.rootpath / "data" / "cross4-demo.toml")
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory):
+    p = tmp_path_factory.mktemp("pair") / "pair.toml"
+    p.write_text(PAIR)
+    return read_array(p)
+
+
+def _model(array, n, drift, seed=1):
+    s = simulate(array, n=n, noise_nT=1.0, attitudes="sphere", seed=seed, drift_nT=drift)
+    x = s.recording.stacked(array.names)
+    free = not drift
+    F = np.full(n, array.field.total()) if free else s.recording.f_ref
+    ls = calibrate_ls(x, F, array.ref_index, array.names)
+    pri = [priors_for("fluxgate")] * len(array.names)
+    ex = ExactModel(x, F, array.ref_index, (ls.offsets, ls.matrices), free,
+                    (array.field.total(), array.field.sd_nT), pri)
+    return s, ex, ls
+
+
+@pytest.mark.parametrize("drift", [0.0, 30.0])
+def test_moments_equal_epoch_by_epoch(cross, drift):
+    """The 4th-order moments give the per-epoch density exactly, near and far from the centre."""
+    s, ex, ls = _model(cross, 400, drift)
+    th0 = ex.pack(s.truth.offsets, s.truth.matrices, np.ones(4), cross.field.total())
+    rng = np.random.default_rng(0)
+    for step in (1e-4, 3e-2):   # 3e-2: offsets off by ~1000 nT, matrices by a few per cent
+        th = th0 + rng.standard_normal((5, ex.ndim)) * step * np.maximum(1.0, np.abs(th0))
+        a, b = ex.log_prob(th), ex.log_prob_naive(th)
+        assert np.all(np.isfinite(a))
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-4 * (1 + np.abs(b).max() * 1e-6))
+    # invariant to the centre the moments are taken about
+    ex2 = ExactModel(ex._x, ex._F, ex.ref, (ls.offsets + 50.0, ls.matrices * 1.01),
+                     ex.free_field, ex.field_prior, ex.priors)
+    np.testing.assert_allclose(ex2.log_prob(th0[None]), ex.log_prob(th0[None]), atol=1e-4)
+
+
+def test_psis_flags_a_bad_approximation():
+    rng = np.random.default_rng(3)
+    good = -0.5 * rng.standard_normal(4000) ** 2 * 0.01      # bounded ratios
+    bad = rng.standard_cauchy(4000) * 5.0                      # ratios with a fat tail
+    assert psis(good)[1] < khat_threshold(4000) <= 0.7
+    assert psis(bad)[1] > 0.7
+    assert khat_threshold(100) == pytest.approx(0.5)
+
+
+def _naive_emcee(ex, start, steps, seed):
+    import emcee
+
+    from bayescal.bayes.sampler import LaplaceProposal
+
+    nw = 2 * ex.ndim + 2
+    rng = np.random.default_rng(seed)
+    p0 = start[rng.choice(len(start), nw, replace=False)]
+    cov = np.cov(start.T)
+    moves = [(emcee.moves.MHMove(LaplaceProposal(start.mean(0), cov, df=5.0, inflate=1.3)), 0.4),
+             (emcee.moves.DEMove(), 0.3), (emcee.moves.StretchMove(), 0.3)]
+    sam = emcee.EnsembleSampler(nw, ex.ndim, lambda t: ex.log_prob_naive(t, block=nw),
+                                vectorize=True, moves=moves)
+    sam.random_state = np.random.RandomState(seed).get_state()
+    sam.run_mcmc(p0, steps, progress=False)
+    tau = float(np.max(sam.get_autocorr_time(quiet=True, tol=0)))
+    chain = sam.get_chain(discard=steps // 4, thin=max(1, int(tau)), flat=True)
+    return chain, (steps * 3 // 4) * nw / tau
+
+
+def _columns(o, M, sig, F):
+    """Every free parameter of the pair: offsets, the reference's upper triangle, b's matrix."""
+    flat = M.reshape(len(M), -1)[:, [0, 1, 2, 4, 5, 8, *range(9, 18)]]
+    return np.column_stack([o.reshape(len(o), -1), flat, np.log(sig), F])
+
+
+@pytest.fixture(scope="module")
+def pair_case(pair):
+    s = simulate(pair, n=60, noise_nT=1.0, attitudes="sphere", seed=4)
+    x = s.recording.stacked(pair.names)
+    F = np.full(len(x), pair.field.total())
+    ls = calibrate_ls(x, F, pair.ref_index, pair.names)
+    post = {p: sample_posterior(x, F, pair, ls, seed=1, robust=False, max_seconds=60, path=p)
+            for p in ("auto", "mcmc")}
+    v = post["auto"].values
+    ex = ExactModel(x, F, pair.ref_index, (v["offset_nT"].mean(0), v["matrix"].mean(0)), True,
+                    (pair.field.total(), pair.field.sd_nT), [priors_for("fluxgate")] * 2)
+    start = ex.pack(v["offset_nT"], v["matrix"], v["noise_nT"], v["field_total_nT"])
+    chain, ess = _naive_emcee(ex, start, 3000, seed=7)
+    return post, _columns(*ex.unpack(chain)), ess
+
+
+@pytest.mark.parametrize("path", ["auto", "mcmc"])
+def test_full_sampler_agrees_with_naive_per_epoch_emcee(pair_case, path):
+    """2 sensors, 60 epochs: the 5, 50 and 95 % quantiles of every parameter agree with a long
+    emcee run on the per-epoch likelihood within Monte Carlo error."""
+    from scipy import stats
+
+    post, naive, ess_naive = pair_case
+    d = post[path].diagnostics
+    assert d["converged"]
+    if path == "mcmc":
+        assert d["posterior_path"] == "mcmc"
+    assert ess_naive > 2000
+    v = post[path].values
+    mine = _columns(v["offset_nT"], v["matrix"], v["noise_nT"], v["field_total_nT"])
+    sd = naive.std(axis=0)
+    ess = min(d["ess_bulk_min"], d["ess_tail_min"])
+    for p in (0.05, 0.5, 0.95):
+        dq = (np.quantile(mine, p, axis=0) - np.quantile(naive, p, axis=0)) / sd
+        # Monte Carlo sd of a quantile in posterior sds: sqrt(p (1 - p) / ESS) / phi(z_p)
+        mc = (np.sqrt(p * (1 - p)) / stats.norm.pdf(stats.norm.ppf(p))
+              * np.sqrt(1 / ess + 1 / ess_naive))
+        assert np.max(np.abs(dq)) < 4.0 * mc, (p, np.round(dq / mc, 2))
+
+
+def test_mems_sized_errors_with_the_fluxgate_prior_do_not_crash(cross):
+    """Offsets ~10,000 nT and 300 nT noise under the default (fluxgate) prior: no exception,
+    a finite calibration, and the posterior path and k-hat recorded."""
+    rng = np.random.default_rng(5)
+    errors = draw_errors(4, 0, "mems", priors_for("mems"), 300.0, rng)
+    for e in errors:
+        e.bias_nT = rng.normal(0.0, 1e4, 3)
+    sim = simulate(cross, n=600, noise_nT=300.0, attitudes="sphere", seed=6, errors=errors)
+    cal, _ = calibrate(sim.recording, cross, method="bayes", seed=0, max_seconds=20)
+    d = cal.diagnostics
+    assert d["posterior_path"] in ("psis", "mcmc")
+    assert d["psis_khat"] is None or np.isfinite(d["psis_khat"])
+    assert np.all(np.isfinite(cal.offsets)) and np.all(np.isfinite(cal.matrices))
+    assert isinstance(d["converged"], bool)
