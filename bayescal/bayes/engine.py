@@ -230,7 +230,7 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
             mean, tcov = start, np.diag(np.maximum(scale, 1e-12) ** 2)
         p0 = None
     budget = dict(rhat_max=opts["rhat_max"], ess_min=opts["ess_min"],
-                  progress=opts["progress"], max_kept=max(10, 4000 // nw),
+                  progress=opts["progress"], max_kept=125,
                   expand=lambda th: _expand_exact(exact, th))
     res = None
     for rnd in range(4):
@@ -250,6 +250,11 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
         flat = res.phi[:, res.phi.shape[1] // 2:].reshape(-1, nd)
         mean, tcov = flat.mean(axis=0), np.cov(flat.T)
         p0 = res.phi[:, -1]
+    C, D = res.draws.shape[:2]
+    k = int(np.ceil(C * D / 4000))
+    if k > 1:   # R-hat and ESS were judged on all kept draws; report at most ~4000
+        res.draws, res.log_prob = res.draws[:, ::k], res.log_prob[:, ::k]
+        res.extra = _expand_exact(exact, res.phi[:, ::k])[1]
     res.seconds = time.perf_counter() - t0
     return res, imp, "mcmc"
 

@@ -252,10 +252,9 @@ class ExactModel:
         w = 1.0 / s**2
         Wt = w.sum(axis=1)
         H = self._H(off, M)
-        HS = np.einsum("wsab,bc->wsac", H, self.Suu)
-        t1 = np.einsum("ws,wsac,wsac->w", w, HS, H)
+        t1 = np.einsum("ws,wsa->w", w, np.sum((H @ self.Suu) * H, axis=3))
         Hw = np.einsum("ws,wsab->wab", w, H)
-        t2 = np.einsum("wab,bc,wac->w", Hw, self.Suu, Hw, optimize=True) / Wt
+        t2 = np.sum((Hw @ self.Suu) * Hw, axis=(1, 2)) / Wt
         rel = -0.5 * (t1 - t2)
         G = Hw / Wt[:, None, None]                                  # (W, 3, d)
         B = np.einsum("wab,wac->wbc", G, G)
@@ -271,7 +270,7 @@ class ExactModel:
             f = np.ones(nW)
             c[:, 0] = 0.0
         c[:, 2:] = B[:, self._iu[0], self._iu[1]] * self._mult
-        ssq = np.einsum("wi,ij,wj->w", c, self.Psi, c, optimize=True) / f**2
+        ssq = np.sum((c @ self.Psi) * c, axis=1) / f**2
         scal = -0.5 * Wt * ssq
         _, logdet = np.linalg.slogdet(M)
         return rel + scal + self.n_eff * logdet.sum(axis=1) + self._norm(s, Wt, F)

@@ -184,8 +184,11 @@ class LaplaceProposal:
 
 def _diagnostics(draws):
     """R-hat, bulk and tail ESS and relative MCSE per parameter (NaN for constants)."""
+    import warnings
+
     import arviz as az
 
+    warnings.filterwarnings("ignore", message="Found chain dimension to be longer")
     sd = draws.reshape(-1, draws.shape[-1]).std(axis=0)
     var = sd > 1e-300
     out = np.full((4, draws.shape[-1]), np.nan)
