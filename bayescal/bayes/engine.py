@@ -140,25 +140,37 @@ def _centred(x, F, ref, start, free, fprior, priors, robust, iters=4):
     Fc = fprior[0] if free else float(np.mean(F))
     weights = np.ones(len(x))
     base = ArrayModel(x, F, ref, (off, M), free, fprior, priors, mean_weights=1 / sig**2)
-    for it in range(iters):
-        if robust and it < iters - 1:
-            e2, dof = base.epoch_residuals(off, M, sig, Fc)
-            weights = robust_weights(e2, dof)
-        base = base.recentred(off, M, epoch_weights=weights, mean_weights=1 / sig**2)
-        mm = MarginalModel(base)
-        phi0 = np.concatenate([np.log(sig), [Fc] if free else []])
-        phi_map, cov = laplace(mm.log_prob, phi0, _phi_scale(mm, sig))
-        o, Mm = mm.conditional(phi_map[None])
+    last = None
+    for it in range(iters + 1):
+        final = it == iters
+        try:
+            if robust and it < iters - 1:
+                e2, dof = base.epoch_residuals(off, M, sig, Fc)
+                weights = robust_weights(e2, dof)
+            base = base.recentred(off, M, epoch_weights=weights, mean_weights=1 / sig**2)
+            mm = MarginalModel(base)
+            phi0 = np.concatenate([np.log(sig), [Fc] if free else []])
+            phi_map, cov = laplace(mm.log_prob, phi0, (np.sqrt(np.diag(last["cov"])) if final
+                                                       else _phi_scale(mm, sig)))
+            if not (np.all(np.isfinite(phi_map)) and np.all(np.isfinite(cov))
+                    and np.isfinite(mm.log_prob(phi_map[None])[0])):
+                raise ValueError("the collapsed posterior has no mode from this start")
+            o, Mm = mm.conditional(phi_map[None])
+            sv, Fv = mm.split(phi_map)
+            if not (np.all(np.isfinite(o)) and np.all(np.isfinite(Mm))
+                    and np.all(np.isfinite(sv))):
+                raise ValueError("non-finite centre")
+        except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+            if last is None:
+                raise
+            return last   # the last estimate that held (a later re-centring ran off)
+        if final:   # the moments about the final estimate; the centre is where they were taken
+            return {"mm": mm, "phi_map": phi_map, "cov": cov, "off": off, "M": M, "sig": sig,
+                    "Fc": Fc, "weights": weights}
         off, M = o[0], Mm[0]
-        sig, Fv = mm.split(phi_map)
-        sig, Fc = sig[0], float(Fv[0])
-        if not (np.all(np.isfinite(off)) and np.all(np.isfinite(M)) and np.all(np.isfinite(sig))):
-            raise ValueError("non-finite centre")
-    base = base.recentred(off, M)
-    mm = MarginalModel(base)
-    phi_map, cov = laplace(mm.log_prob, phi_map, np.sqrt(np.diag(cov)))
-    return {"mm": mm, "phi_map": phi_map, "cov": cov, "off": off, "M": M, "sig": sig, "Fc": Fc,
-            "weights": weights}
+        sig, Fc = sv[0], float(Fv[0])
+        last = {"mm": mm, "phi_map": phi_map, "cov": cov, "off": off, "M": M, "sig": sig,
+                "Fc": Fc, "weights": weights}
 
 
 def _expand_exact(exact, th):
@@ -173,9 +185,13 @@ def _expand_exact(exact, th):
 def _regularised(cov):
     """A covariance made positive definite on the correlation scale (the parameters' units
     differ by 10 orders of magnitude, so clipping raw eigenvalues would not do)."""
-    cov = 0.5 * (cov + cov.T)
+    cov = np.asarray(cov, float)
+    cov = np.where(np.isfinite(cov), 0.5 * (cov + cov.T), 0.0)
     sd = np.sqrt(np.maximum(np.diag(cov), 1e-300))
-    w, v = np.linalg.eigh(cov / np.outer(sd, sd))
+    try:
+        w, v = np.linalg.eigh(cov / np.outer(sd, sd))
+    except np.linalg.LinAlgError:
+        return np.diag(sd**2)
     return np.outer(sd, sd) * ((v * np.maximum(w, 1e-9)) @ v.T)
 
 
@@ -218,6 +234,9 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
         # the approximation has no usable draws: the exact posterior's own Laplace fit
         o, Mx = mm.conditional(phi_map[None])
         sig, Fv = mm.split(phi_map[None])
+        # into the support: the Gaussian knows no sign of the reference's diagonal
+        d = np.arange(3)
+        Mx[:, exact.ref, d, d] = np.maximum(np.abs(Mx[:, exact.ref, d, d]), 1e-6)
         start = exact.pack(o, Mx, sig, Fv)[0]
         if good.any():
             start = imp.theta[int(np.argmax(np.where(good, imp.log_p, -np.inf)))]
@@ -248,7 +267,9 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
         if final or res.converged:   # each round is a valid chain with a fixed proposal
             break
         flat = res.phi[:, res.phi.shape[1] // 2:].reshape(-1, nd)
-        mean, tcov = flat.mean(axis=0), np.cov(flat.T)
+        flat = flat[np.all(np.isfinite(flat), axis=1)]
+        if len(flat) > nd:
+            mean, tcov = flat.mean(axis=0), np.cov(flat.T)
         p0 = res.phi[:, -1]
     C, D = res.draws.shape[:2]
     k = int(np.ceil(C * D / 4000))

@@ -96,12 +96,14 @@ class ImportanceResult:
 
     def moments(self):
         """Weighted mean and covariance of the draws (unweighted if the weights degenerate)."""
-        w = np.exp(self.log_w)
-        if not np.all(np.isfinite(w)) or self.ess < 2 * self.theta.shape[1]:
-            w = np.ones(len(self.theta))
+        fin = np.all(np.isfinite(self.theta), axis=1) & np.isfinite(self.log_p)
+        th = self.theta[fin]
+        w = np.exp(self.log_w[fin])
+        if not np.all(np.isfinite(w)) or self.ess < 2 * self.theta.shape[1] or w.sum() <= 0:
+            w = np.ones(len(th))
         w = w / w.sum()
-        mean = w @ self.theta
-        d = self.theta - mean
+        mean = w @ th
+        d = th - mean
         cov = (d * w[:, None]).T @ d
         return mean, cov
 
