@@ -261,7 +261,9 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
         final = rnd == 3 or (res is not None and res.acceptance > 0.3)
         left = opts["max_seconds"] - (time.perf_counter() - t0)
         res = run_until_converged(exact.log_prob, mean, tcov, pnames, seed=seed + rnd,
-                                  nwalkers=nw, max_steps=opts["max_steps"] if final else 2000,
+                                  nwalkers=nw,
+                                  max_steps=opts["max_steps"] if final else min(
+                                      2000, opts["max_steps"]),
                                   max_seconds=max(left, 1.0) if final else max(left / 4, 1.0),
                                   p0=p0, moves=moves, **budget)
         if final or res.converged:   # each round is a valid chain with a fixed proposal

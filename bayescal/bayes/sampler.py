@@ -274,6 +274,7 @@ def run_until_converged(log_prob, x_map, cov, names, seed=0, nwalkers=None, chun
     sampler.random_state = np.random.RandomState(int(rng.integers(2**31))).get_state()
     state = p0
     steps = 0
+    chunk = max(1, min(chunk, max_steps))   # the budget is a budget, even below one chunk
     result = None
     tau_max = 1.0
     while True:
@@ -282,7 +283,8 @@ def run_until_converged(log_prob, x_map, cov, names, seed=0, nwalkers=None, chun
         chain = sampler.get_chain()
         k = max(1, int(tau_max // 4))
         tau = emcee.autocorr.integrated_time(chain[steps // 3::k], tol=0, quiet=True) * k
-        tau_max = float(np.nanmax(tau))
+        tau = np.where(np.isfinite(tau), tau, np.nan)
+        tau_max = float(np.nanmax(tau)) if np.any(np.isfinite(tau)) else float(steps)
         burn = int(min(max(3 * tau_max, steps // 5), steps // 2))
         thin = max(1, int(np.ceil(tau_max)))
         kept = chain[burn::thin]
@@ -290,7 +292,12 @@ def run_until_converged(log_prob, x_map, cov, names, seed=0, nwalkers=None, chun
             kept = kept[-max_kept:]
         phi = np.swapaxes(kept, 0, 1)
         draws, extra = expand(phi) if expand is not None else (phi, None)
-        rhat, ess_b, ess_t, mrel = _diagnostics(draws)
+        if draws.shape[1] >= 4:
+            rhat, ess_b, ess_t, mrel = _diagnostics(draws)
+        else:
+            rhat = np.full(draws.shape[-1], np.nan)
+        if not np.any(np.isfinite(rhat)):   # too few draws to judge: not converged
+            rhat, ess_b, ess_t, mrel = (np.full(draws.shape[-1], v) for v in (np.inf, 0, 0, np.inf))
         var = ~np.isnan(rhat)
         converged = bool(var.any() and np.all(rhat[var] <= rhat_max)
                          and np.all(ess_b[var] >= ess_min) and np.all(ess_t[var] >= ess_min)
