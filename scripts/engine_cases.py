@@ -4,10 +4,11 @@
 Cases (4-sensor cross, errors drawn from the fluxgate prior unless said):
 planar turn 1 nT 1000 epochs; +-10 deg tilt 1500 epochs; full sphere 40 epochs;
 MEMS-sized errors (offsets ~10,000 nT, 300 nT noise) 600 epochs under the
-default fluxgate prior. Per case and seed: the path taken (psis or mcmc),
-k-hat, converged, the fraction of offsets and free matrix entries whose 90 %
-HDI holds the truth, the rms of their z-scores, and the exit status the CLI
-would give (0 converged, 3 not).
+default fluxgate prior (``mems``) and with ``sensor_type = "mems"``
+(``mems_typed``). Per case and seed: the path taken (psis or mcmc), k-hat,
+converged, the fraction of offsets and free matrix entries whose 90 % HDI
+holds the truth, the rms of their z-scores, and the exit status the CLI would
+give (0 converged, 3 not).
 
 Usage::
 
@@ -19,6 +20,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +38,7 @@ CASES = {
     "tilt10": dict(n=1500, noise_nT=1.0, attitudes="tilt30", tilt_deg=10.0),
     "sphere40": dict(n=40, noise_nT=1.0, attitudes="sphere"),
     "mems": dict(n=600, noise_nT=300.0, attitudes="sphere"),
+    "mems_typed": dict(n=600, noise_nT=300.0, attitudes="sphere"),   # sensor_type = "mems"
 }
 
 
@@ -67,15 +70,19 @@ def main(argv=None):
         allin, allz = [], []
         for seed in range(args.seeds):
             errors = None
-            if name == "mems":
+            arr = array
+            if name == "mems_typed":
+                arr = replace(array, sensor_type="mems",
+                              sensors=[replace(x, sensor_type="mems") for x in array.sensors])
+            if name.startswith("mems"):
                 rng = np.random.default_rng(1000 + seed)
                 errors = draw_errors(4, 0, "mems", priors_for("mems"), 300.0, rng)
                 for e in errors:
                     e.bias_nT = rng.normal(0.0, 1e4, 3)
-            sim = simulate(array, seed=10 + seed, errors=errors, **opts)
+            sim = simulate(arr, seed=10 + seed, errors=errors, **opts)
             t0 = time.perf_counter()
             try:
-                cal, _ = calibrate(sim.recording, array, method="bayes", seed=seed,
+                cal, _ = calibrate(sim.recording, arr, method="bayes", seed=seed,
                                    max_seconds=args.max_seconds)
             except Exception as e:  # a study reports, it does not stop
                 print(f"| {name} | {seed} | CRASH {type(e).__name__}: {e} | | | | | |")

@@ -282,7 +282,8 @@ def run_until_converged(log_prob, x_map, cov, names, seed=0, nwalkers=None, chun
         steps += chunk
         chain = sampler.get_chain()
         k = max(1, int(tau_max // 4))
-        tau = emcee.autocorr.integrated_time(chain[steps // 3::k], tol=0, quiet=True) * k
+        with np.errstate(all="ignore"):
+            tau = emcee.autocorr.integrated_time(chain[steps // 3::k], tol=0, quiet=True) * k
         tau = np.where(np.isfinite(tau), tau, np.nan)
         tau_max = float(np.nanmax(tau)) if np.any(np.isfinite(tau)) else float(steps)
         burn = int(min(max(3 * tau_max, steps // 5), steps // 2))
