@@ -206,8 +206,14 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
     import emcee
 
     t0 = time.perf_counter()
-    imp = importance_sample(mm, exact, phi_map, cov, n=n_importance, rng=rng,
-                            ess_min=opts["ess_min"], n_max=10 * n_importance)
+    if mm is None:
+        from bayescal.bayes.importance import ImportanceResult
+
+        z = np.zeros(0)
+        imp = ImportanceResult(np.zeros((0, exact.ndim)), z, z, z, np.inf, 0.7, 0.0, 0)
+    else:
+        imp = importance_sample(mm, exact, phi_map, cov, n=n_importance, rng=rng,
+                                ess_min=opts["ess_min"], n_max=10 * n_importance)
     if path != "mcmc" and imp.ok and imp.ess >= opts["ess_min"]:
         n_out = 4 * (min(4000, len(imp.theta)) // 4)
         idx = imp.resample(n_out, rng)
@@ -232,8 +238,13 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
         p0 = imp.theta[imp.resample(nw, rng, replace=False)]
     else:
         # the approximation has no usable draws: the exact posterior's own Laplace fit
-        o, Mx = mm.conditional(phi_map[None])
-        sig, Fv = mm.split(phi_map[None])
+        if mm is None:
+            o, Mx = exact.Oc[None].copy(), exact.Mc[None].copy()
+            sig = np.exp(phi_map[None, :exact.S])
+            Fv = phi_map[None, exact.S] if exact.free_field else np.full(1, exact.F0)
+        else:
+            o, Mx = mm.conditional(phi_map[None])
+            sig, Fv = mm.split(phi_map[None])
         # into the support: the Gaussian knows no sign of the reference's diagonal
         d = np.arange(3)
         Mx[:, exact.ref, d, d] = np.maximum(np.abs(Mx[:, exact.ref, d, d]), 1e-6)
@@ -373,11 +384,19 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):
             continue   # this start leads nowhere; the other one may
     if not cands:
-        from bayescal.errors import CalibrationError
-
-        raise CalibrationError("the posterior could not be located from the least-squares seed "
-                               "nor from the prior's centre; the data cannot define this "
-                               "calibration")
+        # the collapsed model finds no mode from either start (data far outside the prior):
+        # no fast path to check; the exact posterior is sampled from the least-squares seed
+        good = np.all(np.isfinite(ls.noise)) and np.all(np.isfinite(ls.offsets))
+        st = ls if good else _prior_seed(ls, priors)
+        sig0 = np.maximum(st.noise, 1e-6 * fprior[0])
+        cands = [("ls" if good else "prior",
+                  {"mm": None, "phi_map": np.concatenate([np.log(sig0), [fprior[0]] if free
+                                                          else []]),
+                   "cov": None, "off": st.offsets, "M": st.matrices, "sig": sig0,
+                   "Fc": fprior[0] if free else float(np.mean(F)), "weights": np.ones(len(x))})]
+        seed_warn.append("approximation: the collapsed Gaussian found no mode (the data lie far "
+                         "outside the prior: check sensor_type and [priors]); the exact "
+                         "posterior was sampled from the least-squares seed without it")
     if len(cands) > 1:
         # the start whose mode the EXACT posterior prefers (the same epoch weights for both)
         w_common = np.minimum(cands[0][1]["weights"], cands[1][1]["weights"])
@@ -412,7 +431,7 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
     keep = weights >= 0.5
     if keep.sum() < 10:
         keep = np.ones(len(weights), bool)
-    tmi, trms, floor = _per_draw_residuals(mm.base, x, F, off, M, sig, array.positions, keep,
+    tmi, trms, floor = _per_draw_residuals(exact, x, F, off, M, sig, array.positions, keep,
                                            field=Fd if free else None)
     q = {"offset_nT": off, "matrix": M, "noise_nT": sig, "field_total_nT": Fd, **der,
          "tmi_rms_nT": tmi, "tensor_rms_nT_per_m": trms, "tensor_noise_floor_nT_per_m": floor}
