@@ -15,7 +15,7 @@ twin        the same hardware and noise, another noise realisation (seed 3)
 worse       the same hardware with 5 nT noise on every sensor
 noisy       the same hardware, sensor s3 at 10 nT
 biased      the same hardware, sensor s2 with 2000 nT more bias on x (ls only)
-unconverged the good recording, sampled for 200 steps only (exit status 3)
+unconverged the good recording, emcee on the exact posterior for 20 steps only (exit 3)
 =========== ===============================================================
 
 good, worse and biased are calibrated by least squares too; biased only by
@@ -106,7 +106,7 @@ BUILDS = {  # name: (recording seed, bayes calibrate arguments or None, also by 
     "worse": (2, ["--no-report"], True),
     "noisy": (4, ["--no-report"], False),
     "biased": (5, None, True),
-    "unconverged": (1, ["--no-report", "--max-steps", "200"], False),
+    "unconverged": (1, ["--no-report", "--max-steps", "20", "--posterior-path", "mcmc"], False),
 }
 
 
