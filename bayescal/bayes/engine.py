@@ -16,9 +16,17 @@ import numpy as np
 from scipy import stats
 
 from bayescal.bayes.conflict import resolve_priors
+from bayescal.bayes.exact import ExactModel
+from bayescal.bayes.importance import importance_sample
 from bayescal.bayes.marginal import MarginalModel
 from bayescal.bayes.model import ArrayModel
-from bayescal.bayes.sampler import laplace, run_until_converged
+from bayescal.bayes.sampler import (
+    LaplaceProposal,
+    SamplerResult,
+    _diagnostics,
+    laplace,
+    run_until_converged,
+)
 from bayescal.calib.result import Calibration, derived_quantities
 from bayescal.calib.tensor import TENSOR_COLUMNS, tensor_operator_or_none
 from bayescal.calib.twostage import calibrate_ls
@@ -124,6 +132,174 @@ def _per_draw_residuals(model, x, F, off, M, sig, positions, mask, field=None):
     return tmi, trms, floor
 
 
+def _centred(x, F, ref, start, free, fprior, priors, robust, iters=4):
+    """Robust weights, centre calibration and Laplace fit of the collapsed marginal.
+
+    The moments are re-centred at each estimate (the collapsed model is exact to
+    second order about its centre). Returns a dict: ``mm`` (MarginalModel about
+    the final centre), ``phi_map``, ``cov``, ``off``, ``M``, ``sig``, ``Fc``, ``weights``.
+    """
+    off, M = start.offsets, start.matrices
+    sig = np.maximum(start.noise, 1e-6 * fprior[0])
+    Fc = fprior[0] if free else float(np.mean(F))
+    weights = np.ones(len(x))
+    base = ArrayModel(x, F, ref, (off, M), free, fprior, priors, mean_weights=1 / sig**2)
+    last = None
+    for it in range(iters + 1):
+        final = it == iters
+        try:
+            if robust and it < iters - 1:
+                e2, dof = base.epoch_residuals(off, M, sig, Fc)
+                weights = robust_weights(e2, dof)
+            base = base.recentred(off, M, epoch_weights=weights, mean_weights=1 / sig**2)
+            mm = MarginalModel(base)
+            phi0 = np.concatenate([np.log(sig), [Fc] if free else []])
+            phi_map, cov = laplace(mm.log_prob, phi0, (np.sqrt(np.diag(last["cov"])) if final
+                                                       else _phi_scale(mm, sig)))
+            if not (np.all(np.isfinite(phi_map)) and np.all(np.isfinite(cov))
+                    and np.isfinite(mm.log_prob(phi_map[None])[0])):
+                raise ValueError("the collapsed posterior has no mode from this start")
+            o, Mm = mm.conditional(phi_map[None])
+            sv, Fv = mm.split(phi_map)
+            if not (np.all(np.isfinite(o)) and np.all(np.isfinite(Mm))
+                    and np.all(np.isfinite(sv))):
+                raise ValueError("non-finite centre")
+        except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+            if last is None:
+                raise
+            return last   # the last estimate that held (a later re-centring ran off)
+        if final:   # the moments about the final estimate; the centre is where they were taken
+            return {"mm": mm, "phi_map": phi_map, "cov": cov, "off": off, "M": M, "sig": sig,
+                    "Fc": Fc, "weights": weights}
+        off, M = o[0], Mm[0]
+        sig, Fc = sv[0], float(Fv[0])
+        last = {"mm": mm, "phi_map": phi_map, "cov": cov, "off": off, "M": M, "sig": sig,
+                "Fc": Fc, "weights": weights}
+
+
+def _expand_exact(exact, th):
+    """Draws (C, D, ndim) of the exact model as [log noise, F, offsets, matrices] and parts."""
+    C, D, _ = th.shape
+    off, M, sig, F = exact.unpack(th.reshape(C * D, -1))
+    parts = ([np.log(sig)] + ([F[:, None]] if exact.free_field else [])
+             + [off.reshape(C * D, -1), M.reshape(C * D, -1)])
+    return np.concatenate(parts, axis=1).reshape(C, D, -1), (off, M, sig, F)
+
+
+def _regularised(cov):
+    """A covariance made positive definite on the correlation scale.
+
+    The parameters' units differ by 10 orders of magnitude, so clipping raw
+    eigenvalues would not do.
+    """
+    cov = np.asarray(cov, float)
+    cov = np.where(np.isfinite(cov), 0.5 * (cov + cov.T), 0.0)
+    sd = np.sqrt(np.maximum(np.diag(cov), 1e-300))
+    try:
+        w, v = np.linalg.eigh(cov / np.outer(sd, sd))
+    except np.linalg.LinAlgError:
+        return np.diag(sd**2)
+    return np.outer(sd, sd) * ((v * np.maximum(w, 1e-9)) @ v.T)
+
+
+def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importance, opts):
+    """PSIS-checked collapsed approximation, or emcee on the exact posterior.
+
+    Returns (SamplerResult with ``extra = (offsets, matrices, noise, field)``,
+    ImportanceResult, the path taken: ``"psis"`` or ``"mcmc"``).
+    """
+    import time
+
+    import emcee
+
+    t0 = time.perf_counter()
+    if mm is None:
+        from bayescal.bayes.importance import ImportanceResult
+
+        z = np.zeros(0)
+        imp = ImportanceResult(np.zeros((0, exact.ndim)), z, z, z, np.inf, 0.7, 0.0, 0)
+    else:
+        imp = importance_sample(mm, exact, phi_map, cov, n=n_importance, rng=rng,
+                                ess_min=opts["ess_min"], n_max=10 * n_importance)
+    if path != "mcmc" and imp.ok and imp.ess >= opts["ess_min"]:
+        n_out = 4 * (min(4000, len(imp.theta)) // 4)
+        idx = imp.resample(n_out, rng)
+        th = imp.theta[idx].reshape(4, n_out // 4, -1)
+        draws, extra = _expand_exact(exact, th)
+        rhat, ess_b, ess_t, mrel = _diagnostics(draws)
+        res = SamplerResult(
+            draws=draws, log_prob=imp.log_p[idx].reshape(4, -1), converged=True,
+            rhat_max=float(np.nanmax(rhat)), ess_bulk_min=min(imp.ess, float(np.nanmin(ess_b))),
+            ess_tail_min=min(imp.ess, float(np.nanmin(ess_t))),
+            mcse_rel_max=float(max(np.nanmax(mrel), 1.0 / np.sqrt(imp.ess))), tau_max=1.0,
+            steps=0, burn=0, thin=1, acceptance=float("nan"),
+            seconds=time.perf_counter() - t0, worst=pnames[int(np.nanargmax(rhat))],
+            extra=extra)
+        return res, imp, "psis"
+    nd = exact.ndim
+    nw = opts.get("nwalkers") or max(64, 2 * nd + 2)
+    nw += nw % 2
+    good = np.isfinite(imp.log_p)
+    if imp.ess >= 2 * nd and good.sum() >= nw:
+        mean, tcov = imp.moments()
+        p0 = imp.theta[imp.resample(nw, rng, replace=False)]
+    else:
+        # the approximation has no usable draws: the exact posterior's own Laplace fit
+        if mm is None:
+            o, Mx = exact.Oc[None].copy(), exact.Mc[None].copy()
+            sig = np.exp(phi_map[None, :exact.S])
+            Fv = phi_map[None, exact.S] if exact.free_field else np.full(1, exact.F0)
+        else:
+            o, Mx = mm.conditional(phi_map[None])
+            sig, Fv = mm.split(phi_map[None])
+        # into the support: the Gaussian knows no sign of the reference's diagonal
+        d = np.arange(3)
+        Mx[:, exact.ref, d, d] = np.maximum(np.abs(Mx[:, exact.ref, d, d]), 1e-6)
+        start = exact.pack(o, Mx, sig, Fv)[0]
+        if good.any():
+            start = imp.theta[int(np.argmax(np.where(good, imp.log_p, -np.inf)))]
+        scale = np.sqrt(np.diag(imp.moments()[1])) if good.sum() > nd else np.maximum(
+            1e-6, 1e-4 * np.abs(start))
+        try:
+            with np.errstate(all="ignore"):
+                mean, tcov = laplace(exact.log_prob, start, np.maximum(scale, 1e-12))
+        except (np.linalg.LinAlgError, ValueError):
+            mean, tcov = start, np.diag(np.maximum(scale, 1e-12) ** 2)
+        p0 = None
+    budget = dict(rhat_max=opts["rhat_max"], ess_min=opts["ess_min"],
+                  progress=opts["progress"], max_kept=125,
+                  expand=lambda th: _expand_exact(exact, th))
+    res = None
+    for rnd in range(4):
+        # rounds 0-2 tune the independence proposal to the walkers (burn-in: their
+        # draws are discarded); the last round keeps it fixed and runs to convergence
+        tcov = _regularised(tcov)
+        moves = [(emcee.moves.MHMove(LaplaceProposal(mean, tcov, df=30.0, inflate=1.1)), 0.5),
+                 (emcee.moves.DEMove(), 0.3), (emcee.moves.StretchMove(), 0.2)]
+        final = rnd == 3 or (res is not None and res.acceptance > 0.3)
+        left = opts["max_seconds"] - (time.perf_counter() - t0)
+        res = run_until_converged(exact.log_prob, mean, tcov, pnames, seed=seed + rnd,
+                                  nwalkers=nw,
+                                  max_steps=opts["max_steps"] if final else min(
+                                      2000, opts["max_steps"]),
+                                  max_seconds=max(left, 1.0) if final else max(left / 4, 1.0),
+                                  p0=p0, moves=moves, **budget)
+        if final or res.converged:   # each round is a valid chain with a fixed proposal
+            break
+        flat = res.phi[:, res.phi.shape[1] // 2:].reshape(-1, nd)
+        flat = flat[np.all(np.isfinite(flat), axis=1)]
+        if len(flat) > nd:
+            mean, tcov = flat.mean(axis=0), np.cov(flat.T)
+        p0 = res.phi[:, -1]
+    C, D = res.draws.shape[:2]
+    k = int(np.ceil(C * D / 4000))
+    if k > 1:   # R-hat and ESS were judged on all kept draws; report at most ~4000
+        res.draws, res.log_prob = res.draws[:, ::k], res.log_prob[:, ::k]
+        res.extra = _expand_exact(exact, res.phi[:, ::k])[1]
+    res.seconds = time.perf_counter() - t0
+    return res, imp, "mcmc"
+
+
 def _hdi(a, prob=0.9):
     """Highest-density interval over the first axis (draws) via ArviZ."""
     import arviz as az
@@ -165,7 +341,7 @@ class PosteriorResult:
 
 def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, robust=True,
                      max_seconds=300.0, max_steps=200_000, nwalkers=None, ess_min=400,
-                     rhat_max=1.01):
+                     rhat_max=1.01, path="auto", n_importance=4000):
     """Sample the joint posterior of an array calibration.
 
     Parameters
@@ -185,6 +361,13 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
     robust : bool
         Down-weight outlier epochs (spikes) with Student-t weights.
     max_seconds, max_steps : sampling budget.
+    path : {"auto", "psis", "mcmc"}
+        ``auto``: the importance-weighted draws of the collapsed approximation
+        when PSIS trusts them (k-hat below its threshold, ESS >= ``ess_min``),
+        emcee on the exact posterior otherwise; ``mcmc`` always samples the
+        exact posterior (``psis`` is ``auto``: a failed check is never ignored).
+    n_importance : int
+        Draws S of the approximation checked by PSIS.
 
     Returns
     -------
@@ -201,65 +384,64 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
     resolution = resolve_priors(array, ls, x, F)
     priors = resolution.priors
     seed_warn = list(resolution.warnings)
-    if _implausible_seed(ls, priors):
+    cands = []
+    for kind, start in (("ls", ls), ("prior", _prior_seed(ls, priors))):
+        if kind == "prior" and not _implausible_seed(ls, priors):
+            continue
+        try:
+            with np.errstate(all="ignore"):
+                cands.append((kind, _centred(x, F, ref, start, free, fprior, priors, robust)))
+        except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+            continue   # this start leads nowhere; the other one may
+    if not cands:
+        # the collapsed model finds no mode from either start (data far outside the prior):
+        # no fast path to check; the exact posterior is sampled from the least-squares seed
+        good = np.all(np.isfinite(ls.noise)) and np.all(np.isfinite(ls.offsets))
+        st = ls if good else _prior_seed(ls, priors)
+        sig0 = np.maximum(st.noise, 1e-6 * fprior[0])
+        cands = [("ls" if good else "prior",
+                  {"mm": None, "phi_map": np.concatenate([np.log(sig0), [fprior[0]] if free
+                                                          else []]),
+                   "cov": None, "off": st.offsets, "M": st.matrices, "sig": sig0,
+                   "Fc": fprior[0] if free else float(np.mean(F)), "weights": np.ones(len(x))})]
+        seed_warn.append("approximation: the collapsed Gaussian found no mode (the data lie far "
+                         "outside the prior: check sensor_type and [priors]); the exact "
+                         "posterior was sampled from the least-squares seed without it")
+    if len(cands) > 1:
+        # the start whose mode the EXACT posterior prefers (the same epoch weights for both)
+        w_common = np.minimum(cands[0][1]["weights"], cands[1][1]["weights"])
+        lps = []
+        for _, c in cands:
+            ex = ExactModel(x, F, ref, (c["off"], c["M"]), free, fprior, priors,
+                            epoch_weights=w_common)
+            lps.append(ex.log_prob(ex.pack(c["off"], c["M"], c["sig"], c["Fc"])))
+        cands = [cands[int(np.argmax(lps))]]
+    kind, c = cands[0]
+    if kind == "prior":
         # the two-stage fit breaks where the attitudes do not span the sphere (a planar
-        # turn puts the ellipsoid's centre anywhere along the missing axis); the joint
-        # model, linearised about its centre, then converges about a wrong point. Start
-        # from the prior's centre instead and let the re-centring below find the mode.
-        ls = _prior_seed(ls, priors)
+        # turn puts the ellipsoid's centre anywhere along the missing axis)
         seed_warn.append("seed: the least-squares calibration is implausible under the prior "
                          "(the attitudes do not determine it); the posterior was started from "
                          "the prior's centre instead")
-    off = ls.offsets
-    M = ls.matrices
-    sig = np.maximum(ls.noise, 1e-6 * fprior[0])
-    Fc = fprior[0] if free else float(np.mean(F))
-    weights = np.ones(len(x))
-    base = ArrayModel(x, F, ref, (off, M), free, fprior, priors, mean_weights=1 / sig**2)
-    for it in range(3):
-        if robust and it < 2:
-            e2, dof = base.epoch_residuals(off, M, sig, Fc)
-            weights = robust_weights(e2, dof)
-        # re-centre the moments at the current estimate (the scalar term is exact
-        # to second order about the centre)
-        base = base.recentred(off, M, epoch_weights=weights, mean_weights=1 / sig**2)
-        mm = MarginalModel(base)
-        phi0 = np.concatenate([np.log(sig), [Fc] if free else []])
-        phi_map, cov = laplace(mm.log_prob, phi0, _phi_scale(mm, sig))
-        o, Mm = mm.conditional(phi_map[None])
-        off, M = o[0], Mm[0]
-        sig, Fv = mm.split(phi_map)
-        sig, Fc = sig[0], float(Fv[0])
-    base = base.recentred(off, M)
-    mm = MarginalModel(base)
-    phi_map, cov = laplace(mm.log_prob, phi_map, np.sqrt(np.diag(cov)))
+    mm, phi_map, cov, weights = c["mm"], c["phi_map"], c["cov"], c["weights"]
+    off, M = c["off"], c["M"]
     rng = np.random.default_rng(seed)
-
-    def expand(phi_draws):
-        """Full parameter draws: log noise, F, and a conditional draw of the calibration."""
-        C, Dr, k = phi_draws.shape
-        flat = phi_draws.reshape(-1, k)
-        o, Mx = mm.conditional(flat, rng)
-        lin = np.concatenate([o.reshape(len(flat), -1), Mx.reshape(len(flat), -1)], axis=1)
-        return np.concatenate([flat, lin], axis=1).reshape(C, Dr, -1), (o, Mx)
-
+    exact = ExactModel(x, F, ref, (off, M), free, fprior, priors, epoch_weights=weights)
     pnames = ([f"log_noise[{s}]" for s in names] + (["field"] if free else [])
               + [f"offset[{s},{a}]" for s in names for a in "xyz"]
               + [f"matrix[{s},{r}{c}]" for s in names for r in "xyz" for c in "xyz"])
-    res = run_until_converged(mm.log_prob, phi_map, cov, pnames, seed=seed,
-                              nwalkers=nwalkers, max_steps=max_steps, max_seconds=max_seconds,
-                              rhat_max=rhat_max, ess_min=ess_min, progress=progress,
-                              expand=expand)
+    res, imp, path = _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path,
+                                     n_importance, dict(
+                                         nwalkers=nwalkers, max_steps=max_steps,
+                                         max_seconds=max_seconds, rhat_max=rhat_max,
+                                         ess_min=ess_min, progress=progress))
+    off, M, sig, Fd = res.extra
     C, Dr, _ = res.draws.shape
-    off, M = res.extra
-    sig, Fd = mm.split(res.phi.reshape(C * Dr, -1))
-    if not free:
-        Fd = np.full(C * Dr, float(np.mean(F)))
     der = derived_quantities(M)
     keep = weights >= 0.5
     if keep.sum() < 10:
         keep = np.ones(len(weights), bool)
-    tmi, trms, floor = _per_draw_residuals(base, x, F, off, M, sig, array.positions, keep,
+    tmi, trms, floor = _per_draw_residuals(exact, x, F, off, M, sig, array.positions, keep,
                                            field=Fd if free else None)
     q = {"offset_nT": off, "matrix": M, "noise_nT": sig, "field_total_nT": Fd, **der,
          "tmi_rms_nT": tmi, "tensor_rms_nT_per_m": trms, "tensor_noise_floor_nT_per_m": floor}
@@ -281,6 +463,10 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
         "steps": int(res.steps), "burn": int(res.burn), "thin": int(res.thin),
         "acceptance": round(res.acceptance, 3), "sampling_seconds": round(res.seconds, 2),
         "criteria": {"rhat_max": rhat_max, "ess_min": ess_min},
+        "posterior_path": path, "psis_khat": (round(imp.khat, 3) if np.isfinite(imp.khat)
+                                              else None),
+        "psis_khat_threshold": round(imp.threshold, 3), "psis_ess": round(imp.ess, 1),
+        "psis_draws": len(imp.theta),
         "robust": {"enabled": bool(robust), "downweighted_epochs": n_down,
                    "student_t_nu": NU, "outlier_p": OUTLIER_P},
         "sensor_type_chosen": resolution.sensor_type_chosen,

@@ -184,8 +184,11 @@ class LaplaceProposal:
 
 def _diagnostics(draws):
     """R-hat, bulk and tail ESS and relative MCSE per parameter (NaN for constants)."""
+    import warnings
+
     import arviz as az
 
+    warnings.filterwarnings("ignore", message="Found chain dimension to be longer")
     sd = draws.reshape(-1, draws.shape[-1]).std(axis=0)
     var = sd > 1e-300
     out = np.full((4, draws.shape[-1]), np.nan)
@@ -200,7 +203,7 @@ def _diagnostics(draws):
 def run_until_converged(log_prob, x_map, cov, names, seed=0, nwalkers=None, chunk=200,
                         max_steps=200_000, max_seconds=300.0, rhat_max=1.01, ess_min=400,
                         tau_factor=30.0, max_kept=125, progress=False, init_scale=0.5,
-                        expand=None):
+                        expand=None, p0=None, moves=None):
     """Run emcee from a Laplace ball until converged or the budget is spent.
 
     Parameters
@@ -226,6 +229,10 @@ def run_until_converged(log_prob, x_map, cov, names, seed=0, nwalkers=None, chun
         Maps the sampled draws (chains, draws, n) to the full parameter draws
         (chains, draws, m) and an extra object kept in the result; the
         convergence check is made on the full draws.
+    p0 : ndarray (nwalkers, n), optional
+        Starting walkers (e.g. draws of an approximation); a Laplace ball otherwise.
+    moves : list of (emcee.moves.Move, float), optional
+        Default: a Student-t independence move from (x_map, cov) and the stretch move.
 
     Returns
     -------
@@ -235,11 +242,15 @@ def run_until_converged(log_prob, x_map, cov, names, seed=0, nwalkers=None, chun
 
     t0 = time.perf_counter()
     n = len(x_map)
-    nw = nwalkers or max(32, 2 * n + 2)
-    nw += nw % 2
     rng = np.random.default_rng(seed)
     L = np.linalg.cholesky(cov + 1e-300 * np.eye(n))
-    p0 = x_map + init_scale * rng.standard_normal((nw, n)) @ L.T
+    if p0 is None:
+        nw = nwalkers or max(32, 2 * n + 2)
+        nw += nw % 2
+        p0 = x_map + init_scale * rng.standard_normal((nw, n)) @ L.T
+    else:
+        p0 = np.array(p0, float)
+        nw = len(p0)
     bad = ~np.isfinite(log_prob(p0))
     shrink = 0.1
     for _ in range(60):  # keep every walker inside the support (bounded: never hang)
@@ -255,14 +266,15 @@ def run_until_converged(log_prob, x_map, cov, names, seed=0, nwalkers=None, chun
             raise CalibrationError("the posterior is zero at its starting point (the least-"
                                    "squares seed); the data cannot define this calibration")
         p0[bad] = x_map
-    sampler = emcee.EnsembleSampler(
-        nw, n, log_prob, vectorize=True,
-        moves=[(emcee.moves.MHMove(LaplaceProposal(x_map, cov, df=5.0, inflate=1.2)), 0.5),
-               (emcee.moves.StretchMove(), 0.5)],
-    )
-    sampler._random = np.random.mtrand.RandomState(int(rng.integers(2**31)))
+    if moves is None:
+        moves = [(emcee.moves.MHMove(LaplaceProposal(x_map, cov, df=5.0, inflate=1.2)), 0.5),
+                 (emcee.moves.StretchMove(), 0.5)]
+    sampler = emcee.EnsembleSampler(nw, n, log_prob, vectorize=True, moves=moves)
+    # emcee's public seeding: every move draws from the sampler's RandomState
+    sampler.random_state = np.random.RandomState(int(rng.integers(2**31))).get_state()
     state = p0
     steps = 0
+    chunk = max(1, min(chunk, max_steps))   # the budget is a budget, even below one chunk
     result = None
     tau_max = 1.0
     while True:
@@ -270,8 +282,10 @@ def run_until_converged(log_prob, x_map, cov, names, seed=0, nwalkers=None, chun
         steps += chunk
         chain = sampler.get_chain()
         k = max(1, int(tau_max // 4))
-        tau = emcee.autocorr.integrated_time(chain[steps // 3::k], tol=0, quiet=True) * k
-        tau_max = float(np.nanmax(tau))
+        with np.errstate(all="ignore"):
+            tau = emcee.autocorr.integrated_time(chain[steps // 3::k], tol=0, quiet=True) * k
+        tau = np.where(np.isfinite(tau), tau, np.nan)
+        tau_max = float(np.nanmax(tau)) if np.any(np.isfinite(tau)) else float(steps)
         burn = int(min(max(3 * tau_max, steps // 5), steps // 2))
         thin = max(1, int(np.ceil(tau_max)))
         kept = chain[burn::thin]
@@ -279,7 +293,12 @@ def run_until_converged(log_prob, x_map, cov, names, seed=0, nwalkers=None, chun
             kept = kept[-max_kept:]
         phi = np.swapaxes(kept, 0, 1)
         draws, extra = expand(phi) if expand is not None else (phi, None)
-        rhat, ess_b, ess_t, mrel = _diagnostics(draws)
+        if draws.shape[1] >= 4:
+            rhat, ess_b, ess_t, mrel = _diagnostics(draws)
+        else:
+            rhat = np.full(draws.shape[-1], np.nan)
+        if not np.any(np.isfinite(rhat)):   # too few draws to judge: not converged
+            rhat, ess_b, ess_t, mrel = (np.full(draws.shape[-1], v) for v in (np.inf, 0, 0, np.inf))
         var = ~np.isnan(rhat)
         converged = bool(var.any() and np.all(rhat[var] <= rhat_max)
                          and np.all(ess_b[var] >= ess_min) and np.all(ess_t[var] >= ess_min)

@@ -34,6 +34,10 @@ def add_arguments(p):
                    help="sampling budget (s; default: 300)")
     p.add_argument("--max-steps", type=int, default=200_000,
                    help="sampling budget in ensemble steps (default: 200000)")
+    p.add_argument("--posterior-path", choices=("auto", "mcmc"), default="auto",
+                   help="auto: the PSIS-checked Gaussian approximation when k-hat allows, "
+                        "emcee on the exact posterior otherwise; mcmc: always emcee "
+                        "(default: auto)")
     p.add_argument("--no-robust", action="store_true",
                    help="Gaussian likelihood for every epoch, no spike down-weighting (default: "
                         "off)")
@@ -140,7 +144,8 @@ def run(args):
     opts = {}
     if args.method == "bayes":
         opts = {"max_seconds": args.max_seconds, "max_steps": args.max_steps,
-                "robust": not args.no_robust, "models": args.models}
+                "robust": not args.no_robust, "models": args.models,
+                "path": args.posterior_path}
     with OutputFolder(args.output) as out:  # locked now; files swapped in together at the end
         cal, posterior = calibrate(rec, array, method=args.method, seed=args.seed,
                                    progress=sys.stderr.isatty(), static=static,

@@ -349,6 +349,8 @@ def residual_pages(doc, cal, recording, per_page=6):
 def _diag_table(p, cal):
     d = cal.diagnostics or {}
     keys = [("method", "method"), ("converged", "converged"),
+            ("posterior_path", "posterior path (psis: checked Gaussian; mcmc: exact emcee)"),
+            ("psis_khat", "PSIS k-hat of the Gaussian"), ("psis_khat_threshold", "k-hat threshold"),
             ("rhat_max", "R-hat max (sampled parameters)"),
             ("ess_bulk_min", "bulk ESS min"), ("ess_tail_min", "tail ESS min"),
             ("draws", "draws"), ("seconds", "seconds")]
