@@ -273,34 +273,18 @@ def _select_models(models, n_sensors, n_epochs):
     if models not in ("auto", "select", "base"):
         raise InputError(f"unknown --models {models!r} (auto, select or base)")
     if models == "auto":
-        return n_sensors <= 2
+        return n_sensors <= 2   # one sensor: the chosen model is the calibration itself
     return models == "select"
 
 
-def _richer_models(recording, array, F, fsrc, ls, seed, cal, diag, warns, values, chains,
-                   log_prob):
-    """Choose each sensor's model; a one-sensor array reports the chosen model's posterior."""
+def _richer_models(recording, array, F, fsrc, ls, seed, diag, warns):
+    """Choose each sensor's model by PSIS-LOO; the comparison goes into the diagnostics."""
     from bayescal.bayes.choose import choose_models
 
-    pri = _posterior_priors(array, diag)
-    choice = choose_models(recording, array, pri, F, fsrc == "F_ref", ls.offsets, ls.uppers,
-                           ls.noise, seed=seed)
+    choice = choose_models(recording, array, _posterior_priors(array, diag), F, fsrc == "F_ref",
+                           ls.offsets, ls.uppers, ls.noise, seed=seed)
     diag["model_selection"] = choice.diagnostics
     warns += choice.warnings
-    if choice.values is None:
-        return cal, values, chains, log_prob
-    s = array.names[0]
-    sel = choice.diagnostics[s]
-    new = Calibration.from_draws(array.name, array.reference, array.names, array.positions,
-                                 choice.values,
-                                 field_known=float(np.mean(F)) if fsrc == "F_ref" else None)
-    diag.update({"chosen_model": sel["chosen"], "posterior_path": sel["path"],
-                 "psis_khat": sel["khat"], "converged": bool(sel["converged"]),
-                 "engine_model_converged": bool(diag.get("converged", True))})
-    new.diagnostics = diag
-    post = choice.per_sensor[s].posterior
-    return new, choice.values, 1, post.model.log_prob(post.draws)[None]
-
 
 def _calibrate(recording, array, method="bayes", seed=0, progress=False, models="auto",
                **bayes_options):
@@ -349,14 +333,20 @@ def _calibrate(recording, array, method="bayes", seed=0, progress=False, models=
         from bayescal.bayes.engine import sample_posterior
         from bayescal.io.posterior import posterior_tree
 
-        post = sample_posterior(x, F, array, ls, f_source=fsrc, seed=seed, progress=progress,
-                                **bayes_options)
+        one = len(names) == 1 and models != "base"
+        if one:  # the array model of one sensor is its own model: the chosen one, exactly
+            from bayescal.bayes.choose import one_sensor_posterior
+
+            post = one_sensor_posterior(recording, array, x, F, fsrc, ls, seed=seed,
+                                        max_seconds=bayes_options.get("max_seconds", 300.0))
+        else:
+            post = sample_posterior(x, F, array, ls, f_source=fsrc, seed=seed,
+                                    progress=progress, **bayes_options)
         cal, diag = post.calibration, post.diagnostics
         values, chains, log_prob, attrs = post.values, post.chains, post.log_prob, post.attrs
         warns += post.warnings
-        if _select_models(models, len(names), recording.n):
-            cal, values, chains, log_prob = _richer_models(
-                recording, array, F, fsrc, ls, seed, cal, diag, warns, values, chains, log_prob)
+        if not one and _select_models(models, len(names), recording.n):
+            _richer_models(recording, array, F, fsrc, ls, seed, diag, warns)
         posterior = posterior_tree(values, chains, names, log_prob, attrs)
     F_res = F
     if fsrc != "F_ref" and cal.field_total.get("mean") is not None:

@@ -22,6 +22,7 @@ from bayescal.calib.holdout import MIN_EPOCHS, holdout_warnings
 from bayescal.calib.holdout import holdout as run_holdout
 from bayescal.calib.twostage import calibrate_ls, coverage_warnings
 from bayescal.calib.units import field_sanity, fold_scale
+from bayescal.errors import InputError
 
 __all__ = ["Units", "after_calibration", "before_calibration", "field_used"]
 
@@ -77,6 +78,15 @@ def before_calibration(recording, array):
     rep["checked"] = True
     if g is None:
         return Units(rep, warns), recording
+    k = round(float(np.log10(g)))
+    if abs(k) >= 2 and abs(np.log10(g) - k) < 0.05:
+        # a clean power of ten is a unit, not a scale per count: say which, do not guess on
+        unit = {3: "uT", 5: "gauss", 6: "mT", 9: "tesla"}.get(k)
+        fix = f"convert them with --unit {unit}" if unit else "convert them to nT"
+        raise InputError(f"the readings are 1e{k} times off the array's field "
+                         f"({float(np.mean(F)):.6g} nT): they are not in nT"
+                         + (f": is it in {unit}?" if unit else ";") + f" {fix}",
+                         getattr(recording, "path", None))
     rep["applied_factor"] = g
     where = "F_ref column" if src == "F_ref" else "site field"
     pm = f" +- {sd:.3g} nT" if sd else ""

@@ -3,10 +3,10 @@
 :func:`choose_models` runs :func:`bayescal.bayes.selection.select_model` for
 every sensor of an array (from its least-squares seed, in its own frame) and
 returns a :class:`ModelChoice`: the comparison tables (for
-``calibration.json`` and the report), and for a one-sensor array, where the
-sensor's own model *is* the whole calibration, the chosen model's posterior
-draws in the posterior file's variables (:data:`bayescal.io.posterior.VARIABLES`)
-so that the reported calibration is the chosen model's.
+``calibration.json`` and the report). For a one-sensor array, where the
+sensor's own model *is* the whole calibration, :func:`one_sensor_posterior`
+makes the chosen model's posterior the calibration, in the posterior file's
+variables (:data:`bayescal.io.posterior.VARIABLES`).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from bayescal.bayes.selection import select_model
 from bayescal.bayes.terms import SensorData, applicable_terms
 from bayescal.calib.result import derived_quantities
 
-__all__ = ["ModelChoice", "choose_models", "sensor_data"]
+__all__ = ["ModelChoice", "choose_models", "one_sensor_posterior", "sensor_data"]
 
 #: Below this many epochs a sensor keeps the seed paper's model (LOO has little to go on).
 MIN_EPOCHS = 200
@@ -35,15 +35,11 @@ class ModelChoice:
     diagnostics : dict
         JSON-ready: per sensor the chosen model, the comparison table, k-hat,
         path and the chosen terms' coefficients (mean, sd).
-    values : dict of str to ndarray or None
-        For a one-sensor array whose chosen model is not the base one: draws
-        of every posterior variable, flattened over chains; else None.
     warnings : list of str
     """
 
     per_sensor: dict
     diagnostics: dict
-    values: dict | None = None
     warnings: list = field(default_factory=list)
 
 
@@ -70,22 +66,6 @@ def _coefficients(sel):
     if model.spec.ar1:
         rho = np.tanh(post.draws[:, model.names.index("atanh_rho")])
         out["rho"] = {"mean": float(rho.mean()), "sd": float(rho.std(ddof=1))}
-    return out
-
-
-def _values_one_sensor(sel, F_site, f_known):
-    """Posterior variables of a one-sensor array from its chosen model's draws."""
-    post = sel.posterior
-    p = post.model.unpack(post.draws)
-    D = len(post.draws)
-    off = p["offset"][:, None, :]
-    M = p["upper"][:, None]
-    noise = np.exp(p["log_noise"]).mean(axis=1)[:, None]
-    Fd = p["field"] if "field" in p else np.full(D, float(F_site))
-    d, _ = post.model.displacement(p)
-    tmi = np.sqrt(np.mean(d**2, axis=1))[:, None]
-    out = {"offset_nT": off, "matrix": M, "noise_nT": noise, "field_total_nT": Fd,
-           **derived_quantities(M), "tmi_rms_nT": tmi}
     return out
 
 
@@ -141,7 +121,86 @@ def choose_models(recording, array, priors, F, f_known, seed_offsets, seed_upper
                 + ("the calibration reported is that model's" if len(names) == 1 else
                    "the array calibration keeps the seed paper's model: treat its intervals "
                    "as a lower bound"))
-    values = None
-    if len(names) == 1 and names[0] in per and per[names[0]].chosen.name != "base":
-        values = _values_one_sensor(per[names[0]], fprior[0], f_known)
-    return ModelChoice(per, diag, values, warns)
+    return ModelChoice(per, diag, warns)
+
+
+def one_sensor_posterior(recording, array, x, F, f_source, ls, seed=0, max_seconds=300.0):
+    """The posterior of a one-sensor array: its chosen model's, exact and PSIS-checked.
+
+    For one sensor the array model is the sensor's own scalar model, so the
+    richer models of :mod:`bayescal.bayes.selection` replace it outright: the
+    priors are resolved as for an array (:func:`bayescal.bayes.conflict.resolve_priors`:
+    the sensor type from the data when the file gives none, widened where in
+    conflict), the model is chosen by PSIS-LOO, and its posterior (Laplace
+    checked by PSIS, emcee on the exact posterior when the check fails) is the
+    calibration.
+
+    Returns
+    -------
+    PosteriorResult
+    """
+    from bayescal.bayes.conflict import resolve_priors
+    from bayescal.bayes.engine import PosteriorResult
+    from bayescal.bayes.sampler import _diagnostics
+    from bayescal.calib.result import Calibration
+
+    resolution = resolve_priors(array, ls, x, F)
+    f_known = f_source == "F_ref"
+    choice = choose_models(recording, array, resolution.priors, F, f_known, ls.offsets,
+                           ls.uppers, ls.noise, seed=seed)
+    s = array.names[0]
+    sel = choice.per_sensor.get(s)
+    if sel is None:                     # too few epochs to choose: the base model
+        from bayescal.bayes.selection import sensor_posterior
+        from bayescal.bayes.sensor_model import ModelSpec, SensorModel
+
+        data = sensor_data(recording, array.names, 0, F, f_known, array.field.sd_nT)
+        model = SensorModel(ModelSpec(), data, resolution.priors[0],
+                            (array.field.total(), array.field.sd_nT))
+        post = sensor_posterior(model, model.pack(ls.offsets[0], ls.uppers[0],
+                                                  noise=float(ls.noise[0])),
+                                seed=seed, max_seconds=max_seconds)
+        chosen = "base"
+    else:
+        post, chosen = sel.posterior, sel.chosen.name
+    values = _values_one_sensor_post(post, array.field.total())
+    D = len(post.draws)
+    chains = 4 if D % 4 == 0 else 1
+    rhat, ess_b, ess_t, _ = _diagnostics(post.draws.reshape(chains, -1, post.draws.shape[1]))
+    worst = int(np.nanargmax(rhat)) if np.any(np.isfinite(rhat)) else 0
+    diag = {"method": "bayes", "converged": bool(post.converged), "posterior_path": post.path,
+            "psis_khat": round(post.khat, 3),
+            "psis_khat_threshold": post.diagnostics.get("khat_threshold"),
+            "psis_ess": round(post.ess, 1), "chosen_model": chosen,
+            "rhat_max": round(float(np.nanmax(rhat)), 4),
+            "ess_bulk_min": int(min(post.ess, np.nanmin(ess_b))),
+            "ess_tail_min": int(min(post.ess, np.nanmin(ess_t))),
+            "worst_parameter": post.model.names[worst], "draws": D, "walkers": chains,
+            "sensor_type_chosen": resolution.sensor_type_chosen,
+            "prior_conflicts": resolution.conflicts,
+            "model_selection": choice.diagnostics,
+            "engine": "one-sensor model (bayescal.bayes.sensor_model)"}
+    cal = Calibration.from_draws(array.name, array.reference, array.names, array.positions,
+                                 values, field_known=float(np.mean(F)) if f_known else None)
+    cal.diagnostics = diag
+    attrs = {"method": "bayes", "converged": int(post.converged), "reference": array.reference,
+             "array": array.name, "model": chosen, "posterior_path": post.path}
+    warns = list(resolution.warnings) + list(choice.warnings)
+    if not post.converged:
+        warns.append(f"convergence: the posterior of the model '{chosen}' did NOT converge "
+                     f"(PSIS k-hat {post.khat:.2f}; {post.diagnostics}); record more "
+                     "attitudes, or raise --max-seconds")
+    lp = post.model.log_prob(post.draws).reshape(chains, -1)
+    return PosteriorResult(calibration=cal, values=values, chains=chains, log_prob=lp,
+                           attrs=attrs, diagnostics=diag, warnings=warns)
+
+
+def _values_one_sensor_post(post, F_site):
+    p = post.model.unpack(post.draws)
+    D = len(post.draws)
+    M = p["upper"][:, None]
+    Fd = p["field"] if "field" in p else np.full(D, float(F_site))
+    d, _ = post.model.displacement(p)
+    return {"offset_nT": p["offset"][:, None, :], "matrix": M,
+            "noise_nT": np.exp(p["log_noise"]).mean(axis=1)[:, None], "field_total_nT": Fd,
+            **derived_quantities(M), "tmi_rms_nT": np.sqrt(np.mean(d**2, axis=1))[:, None]}

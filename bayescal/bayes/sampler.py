@@ -270,6 +270,9 @@ def run_until_converged(log_prob, x_map, cov, names, seed=0, nwalkers=None, chun
         moves = [(emcee.moves.MHMove(LaplaceProposal(x_map, cov, df=5.0, inflate=1.2)), 0.5),
                  (emcee.moves.StretchMove(), 0.5)]
     sampler = emcee.EnsembleSampler(nw, n, log_prob, vectorize=True, moves=moves)
+    # the raw function, not emcee's wrapper: the wrapper prints a traceback for any exception
+    # in the density, Ctrl-C included, where the command line must say one line
+    sampler.log_prob_fn = log_prob
     # emcee's public seeding: every move draws from the sampler's RandomState
     sampler.random_state = np.random.RandomState(int(rng.integers(2**31))).get_state()
     state = p0
