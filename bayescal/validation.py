@@ -79,6 +79,8 @@ def before_calibration(recording, array):
     if g is None:
         return Units(rep, warns), recording
     k = round(float(np.log10(g)))
+    if src == "F_ref" and abs(np.log10(float(np.median(F)) / array.field.total())) > 0.5:
+        return Units(rep, warns), recording   # the F_ref column is off: input_checks names it
     if abs(k) >= 2 and abs(np.log10(g) - k) < 0.05:
         # a clean power of ten is a unit, not a scale per count: say which, do not guess on
         unit = {3: "uT", 5: "gauss", 6: "mT", 9: "tesla"}.get(k)

@@ -163,6 +163,27 @@ def one_sensor_posterior(recording, array, x, F, f_source, ls, seed=0, max_secon
         chosen = "base"
     else:
         post, chosen = sel.posterior, sel.chosen.name
+        if not post.converged and chosen != "base":
+            # the chosen model's exact posterior could not be sampled in the budget: the
+            # seed paper's model where that one can, said so (its intervals are narrower
+            # than the misfit allows)
+            from bayescal.bayes.selection import sensor_posterior
+            from bayescal.bayes.sensor_model import ModelSpec, SensorModel
+
+            data = sensor_data(recording, array.names, 0, F, f_known, array.field.sd_nT)
+            model = SensorModel(ModelSpec(), data, resolution.priors[0],
+                                (array.field.total(), array.field.sd_nT))
+            q = post.model.unpack(post.mode[None])
+            base = sensor_posterior(model, model.pack(
+                q["offset"][0], q["upper"][0], noise=float(np.exp(q["log_noise"][0]).mean()),
+                field_nT=float(q["field"][0]) if "field" in q else None), seed=seed,
+                max_seconds=max_seconds)
+            if base.converged:
+                choice.warnings.append(
+                    f"approximation: the posterior of the chosen model '{chosen}' could not be "
+                    f"sampled (PSIS k-hat {post.khat:.2f}, emcee not converged); the seed "
+                    "paper's model is reported instead: its intervals do not include the misfit")
+                post, chosen = base, "base (fallback)"
     values = _values_one_sensor_post(post, array.field.total())
     D = len(post.draws)
     chains = 4 if D % 4 == 0 else 1

@@ -131,16 +131,25 @@ def sensor_posterior(model, theta0, seed=0, S=2000, draws=1000, mcmc=True, max_s
     cov = model.laplace_cov(mode, jac)
     if exact_hessian:
         mode, cov = model.newton(mode, cov)
-    x, logq = _t_draws(rng, mode, cov, S)
-    lp = model.log_prob(x)
-    ok = np.isfinite(lp)
-    lr = np.where(ok, lp - logq, -np.inf)
-    lr = lr - np.max(lr[ok]) if ok.any() else lr
-    lw, khat = psislw(np.where(ok, lr, -1e300))
-    khat = float(khat)
-    w = np.exp(lw - special.logsumexp(lw))
-    ess = float(1.0 / np.sum(w**2))
-    thr = khat_threshold(S)
+    # PSIS check; while k-hat is fine but the importance ESS small, more proposals (up to 16 S)
+    xs, lqs = [], []
+    while True:
+        x1, lq1 = _t_draws(rng, mode, cov, S if not xs else sum(len(v) for v in xs))
+        xs.append(x1)
+        lqs.append(lq1)
+        x, logq = np.concatenate(xs), np.concatenate(lqs)
+        lp = model.log_prob(x)
+        ok = np.isfinite(lp)
+        lr = np.where(ok, lp - logq, -np.inf)
+        lr = lr - np.max(lr[ok]) if ok.any() else lr
+        lw, khat = psislw(np.where(ok, lr, -1e300))
+        khat = float(khat)
+        w = np.exp(lw - special.logsumexp(lw))
+        ess = float(1.0 / np.sum(w**2))
+        thr = khat_threshold(len(x))
+        if not (khat <= thr and ess < 400 and len(x) < 16 * S):
+            break
+    S = len(x)
     diag = {"khat_threshold": round(thr, 3), "proposals": int(S)}
     keep = ok & (lw > -np.inf)
     weighted = (x[keep], lr[keep])
