@@ -90,15 +90,21 @@ class SensorPosterior:
 
 
 def _t_draws(rng, mean, cov, S, df=10.0):
-    L = np.linalg.cholesky(cov + 1e-18 * np.eye(len(mean)))
+    """Student-t proposals about ``mean`` with scale ``cov``, and their log density (+ const).
+
+    The square root is symmetric (eigen-decomposition, negative or non-finite parts
+    dropped), so a covariance that is only semi-definite still gives proposals.
+    """
+    c = np.where(np.isfinite(cov), 0.5 * (cov + cov.T), 0.0)
+    w, V = np.linalg.eigh(c)
+    w = np.where(w > 1e-300, w, 0.0)
     z = rng.standard_normal((S, len(mean)))
     u = rng.chisquare(df, S) / df
-    x = mean + (z @ L.T) / np.sqrt(u)[:, None]
-    dz = np.linalg.solve(L, (x - mean).T).T
+    x = mean + ((z * np.sqrt(w)) @ V.T) / np.sqrt(u)[:, None]
+    dz = ((x - mean) @ V) / np.sqrt(np.where(w > 0, w, np.inf))
     q = np.sum(dz**2, axis=1)
     logq = -0.5 * (df + len(mean)) * np.log1p(q / df)
     return x, logq
-
 
 def sensor_posterior(model, theta0, seed=0, S=2000, draws=1000, mcmc=True, max_seconds=60.0,
                      exact_hessian=True):
@@ -146,6 +152,9 @@ def sensor_posterior(model, theta0, seed=0, S=2000, draws=1000, mcmc=True, max_s
         khat = float(khat)
         w = np.exp(lw - special.logsumexp(lw))
         ess = float(1.0 / np.sum(w**2))
+        if not (np.all(np.isfinite(w)) and np.isfinite(khat)):  # the approximation is unusable
+            w = ok / max(int(ok.sum()), 1) if ok.any() else np.full(len(x), 1.0 / len(x))
+            khat, ess = np.inf, 0.0
         thr = khat_threshold(len(x))
         if not (khat <= thr and ess < 400 and len(x) < 16 * S):
             break

@@ -97,11 +97,18 @@ def test_laplace_checked_by_psis_matches_emcee_on_the_exact_posterior():
     samp.random_state = np.random.RandomState(2).get_state()
     samp.run_mcmc(p0, 3000)
     chain = samp.get_chain(discard=1000, thin=10, flat=True)
+    tau = np.max(samp.get_autocorr_time(discard=1000, quiet=True))
+    ess_chain = len(chain) * 10 / max(tau, 10.0)
+    from scipy import stats
+
     for j in range(model.dim):
         sd = post.draws[:, j].std()
         for q in (10, 50, 90):
             a, b = np.percentile(post.draws[:, j], q), np.percentile(chain[:, j], q)
-            assert abs(a - b) < 0.2 * sd, (model.names[j], q, a, b, sd)
+            # Monte Carlo sd of a quantile: sqrt(q (1 - q) / ESS) / pdf(z_q), both estimates
+            f = np.sqrt(q / 100 * (1 - q / 100)) / stats.norm.pdf(stats.norm.ppf(q / 100))
+            mc = f * sd * np.sqrt(1 / post.ess + 1 / ess_chain)
+            assert abs(a - b) < 4 * mc, (model.names[j], q, a, b, sd, mc)
 
 
 def test_psis_loo_agrees_with_arviz_loo():
