@@ -1,7 +1,0 @@
-"""``python -m bayescal``: the command line."""
-
-import sys
-
-from bayescal.cli import main
-
-sys.exit(main())

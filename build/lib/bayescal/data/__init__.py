@@ -1,1 +1,0 @@
-"""Package data: the demo array (read with importlib.resources)."""

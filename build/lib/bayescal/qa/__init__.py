@@ -1,1 +1,0 @@
-"""Quality assurance: comparison of two array builds and acceptance against a spec."""

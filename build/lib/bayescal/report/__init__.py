@@ -1,5 +1,0 @@
-"""PDF output.
-
-Page layout, plots, the calibration report, the acceptance certificate and the
-comparison of two builds.
-"""
