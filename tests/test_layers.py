@@ -101,8 +101,8 @@ def test_check_catches_an_upward_import(tmp_path):
 
 
 def test_no_import_cycles():
-    g = {m: {d for d in deps if d in graph_keys} for m, deps in graph().items()
-         for graph_keys in [set(graph())]}
+    full = graph()
+    g = {m: {d for d in deps if d in full} for m, deps in full.items()}
     seen, stack, cycles = set(), [], []
 
     def visit(m):
