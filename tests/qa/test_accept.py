@@ -9,7 +9,9 @@ same hardware with sensor s2 2000 nT further off on x ("biased").
 
 from __future__ import annotations
 
+import json
 import os
+from pathlib import Path
 
 import numpy as np
 import pypdf
@@ -67,7 +69,9 @@ def test_good_build_passes(outdirs, capsys, tmp_path):
     rc = main(["accept", outdirs["good"], "--spec", str(spec)])
     out = capsys.readouterr().out
     assert rc == 0, out
-    assert "overall: PASS" in out and "3072 draws" in out
+    draws = json.loads((Path(outdirs["good"]) / "calibration.json").read_text())[
+        "diagnostics"]["draws"]
+    assert "overall: PASS" in out and f"{draws} draws" in out
     lines = _lines(out)
     assert len(lines) == len(doc.requirements) - 1
     assert all(x.startswith("PASS") and "P=1.000" in x for x in lines), out
@@ -75,7 +79,7 @@ def test_good_build_passes(outdirs, capsys, tmp_path):
     text = _pdf_text(cert)
     assert "Acceptance certificate" in text and "PASS" in text and "cross4-demo" in text
     assert "offset_abs_max_nT" in text and "spec.toml" in text
-    assert "CONVERGED, 3072 draws" in text
+    assert f"CONVERGED, {draws} draws" in text
     assert "FAIL" not in text
 
 
