@@ -42,6 +42,7 @@ from bayescal.io.recording import (
     increasing_rows,
     parse_table,
 )
+from bayescal.io.textio import drop_rows
 
 __all__ = ["MAX_DECIMALS", "Block", "Chunk", "ChunkWriter", "SurveyReader", "check_min_rows",
            "exact_decimals", "format_block", "parse_block", "precision_decimals"]
@@ -410,19 +411,12 @@ def parse_block(block, header, sensors, path, skip_bad=False, saturation=None):
 
 
 def _drop(mask_bad, reason_of, data, lines, skipped, path, skip_bad, what="line"):
+    """:func:`bayescal.io.textio.drop_rows`; ``what="row"`` names a row number, not a line."""
     rows = np.flatnonzero(mask_bad)
-    if not rows.size:
-        return data, lines
-    if not skip_bad:
+    if rows.size and not skip_bad and what == "row":
         msg, col = reason_of(rows[0])
-        if what == "row":
-            raise InputError(f"row {int(lines[rows[0]])}: {msg}", path, None, col)
-        raise InputError(msg, path, int(lines[rows[0]]), col)
-    for r in rows:
-        msg, col = reason_of(r)
-        skipped.append((int(lines[r]), msg + (f" (column {col})" if col else "")))
-    keep = ~mask_bad
-    return data[keep], lines[keep]
+        raise InputError(f"row {int(lines[rows[0]])}: {msg}", path, None, col)
+    return drop_rows(mask_bad, reason_of, data, lines, skipped, path, skip_bad)
 
 
 # ---------------------------------------------------------------- writing
