@@ -3,7 +3,7 @@
 Layers, top to bottom (a module may import its own layer or any lower one)::
 
     commands, cli  ->  report, export  ->  qa, acquire  ->  pipeline, simulate  ->  io
-    ->  bayes  ->  calib  ->  errors, _version, _signals, data
+    ->  bayes  ->  calib  ->  errors, _version, _signals, _status, data
 """
 
 import ast
@@ -21,7 +21,7 @@ LAYERS = [
     {"io"},
     {"bayes"},
     {"calib"},
-    {"errors", "_version", "_signals", "data"},
+    {"errors", "_version", "_signals", "_status", "data"},
 ]
 RANK = {name: i for i, layer in enumerate(LAYERS) for name in layer}
 

@@ -7,22 +7,19 @@ midpoint of the running minimum and maximum on each axis) before normalising;
 readings closer to that centre than ``min_radius`` of the expected field (an
 array that has not turned yet, or noise) count as no direction at all.
 
-:class:`StatusLine` redraws one line (:meth:`StatusLine.show`) or a block of
-a few lines (:meth:`StatusLine.show_lines`, ANSI cursor-up and erase) on a
-terminal a few times a second and stays silent on anything else;
-:class:`PlainStatus` is the line-per-second log for anything that is not a
-terminal.
+:class:`StatusLine` and :class:`PlainStatus` (the live line on a terminal,
+the line-per-second log elsewhere) live in :mod:`bayescal._status`, the one
+status helper that the sampler, ``apply`` and ``batch`` use too; they are
+re-exported here.
 """
 
 from __future__ import annotations
 
 import collections
-import io
-import os
-import shutil
 
 import numpy as np
 
+from bayescal._status import PlainStatus, StatusLine
 from bayescal.calib.coverage import coverage_fraction, missing_directions
 
 __all__ = ["CoverageTracker", "PlainStatus", "RateMeter", "StatusLine", "format_missing"]
@@ -117,98 +114,3 @@ class RateMeter:
             self._marks.popleft()
         t0, c0 = self._marks[0]
         return (count - c0) / (now - t0) if now > t0 else 0.0
-
-
-class StatusLine:
-    """One line of live status on a terminal, redrawn in place; silent when not ``live``.
-
-    Parameters
-    ----------
-    stream : file-like or None
-    live : bool or None
-        Draw at all; by default when ``stream`` is a terminal.
-    """
-
-    def __init__(self, stream, live=None):
-        self.stream = stream
-        if live is None:
-            try:
-                live = bool(stream is not None and stream.isatty())
-            except (AttributeError, ValueError):
-                live = False
-        self.live = bool(live) and stream is not None
-        self._shown = False
-        self._height = 0  # lines of the block drawn by show_lines
-
-    def show(self, text):
-        """Redraw the line with ``text`` (cut to the terminal width)."""
-        if not self.live:
-            return
-        width = max(20, shutil.get_terminal_size((100, 24)).columns - 1)
-        self.stream.write("\r" + text[:width] + "\x1b[K")
-        self.stream.flush()
-        self._shown = True
-
-    def _columns(self):
-        """The width of the stream's own terminal (else $COLUMNS or 100)."""
-        try:
-            return os.get_terminal_size(self.stream.fileno()).columns
-        except (AttributeError, ValueError, OSError, io.UnsupportedOperation):
-            return shutil.get_terminal_size((100, 24)).columns
-
-    def show_lines(self, lines):
-        """Redraw a block of lines in place (each cut to the terminal width)."""
-        if not self.live:
-            return
-        width = max(20, self._columns() - 1)
-        up = f"\x1b[{self._height}F" if self._height else "\r"
-        self.stream.write(up + "".join(ln[:width] + "\x1b[K\n" for ln in lines) + "\x1b[J")
-        self.stream.flush()
-        self._height = len(lines)
-        self._shown = False
-
-    def clear(self):
-        """Erase the line or the block (before a final message)."""
-        if self.live and self._height:
-            self.stream.write(f"\x1b[{self._height}F\x1b[J")
-            self.stream.flush()
-            self._height = 0
-        if self.live and self._shown:
-            self.stream.write("\r\x1b[K")
-            self.stream.flush()
-            self._shown = False
-
-    def say(self, text):
-        """Print a whole line on a terminal only (clearing the status first)."""
-        if self.live:
-            self.clear()
-            self.stream.write(text + "\n")
-            self.stream.flush()
-
-
-class PlainStatus:
-    """The status as one plain line every ``every`` seconds (a log, a pipe, a file).
-
-    Parameters
-    ----------
-    stream : file-like or None
-        Nothing is written when None.
-    every : float
-    """
-
-    def __init__(self, stream, every=1.0):
-        self.stream = stream
-        self.every = float(every)
-        self._next = None
-
-    def due(self, now):
-        """Whether a line would be written at ``now``."""
-        return self.stream is not None and (self._next is None or now >= self._next)
-
-    def show_lines(self, lines, now):
-        """Write ``lines`` joined on one line, if ``every`` s have passed since the last one."""
-        if not self.due(now):
-            return
-        self._next = now + self.every
-        self.stream.write(" | ".join(" ".join(ln.split()) for ln in lines) + "\n")
-        self.stream.flush()

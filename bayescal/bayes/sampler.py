@@ -13,7 +13,6 @@ the result says it did not converge.
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import dataclass
 
@@ -223,8 +222,11 @@ def run_until_converged(log_prob, x_map, cov, names, seed=0, nwalkers=None, chun
     rhat_max, ess_min, tau_factor : convergence criteria.
     max_kept : int
         At most this many thinned draws per walker are kept.
-    progress : bool
-        One refreshed status line on stderr.
+    progress : bool or bayescal._status.Progress
+        Report each convergence check (steps, tau, R-hat, ESS, seconds): True
+        draws it on stderr through :class:`bayescal._status.Progress` (a
+        status line on a terminal, one line per check otherwise); a
+        ``Progress`` given is used as it is.
     expand : callable, optional
         Maps the sampled draws (chains, draws, n) to the full parameter draws
         (chains, draws, m) and an extra object kept in the result; the
@@ -240,7 +242,11 @@ def run_until_converged(log_prob, x_map, cov, names, seed=0, nwalkers=None, chun
     """
     import emcee
 
+    from bayescal._status import Progress
+
     t0 = time.perf_counter()
+    bar = progress if isinstance(progress, Progress) else Progress(
+        "sampling", unit="steps", enabled=bool(progress))
     n = len(x_map)
     rng = np.random.default_rng(seed)
     L = np.linalg.cholesky(cov + 1e-300 * np.eye(n))
@@ -307,11 +313,8 @@ def run_until_converged(log_prob, x_map, cov, names, seed=0, nwalkers=None, chun
                          and np.all(ess_b[var] >= ess_min) and np.all(ess_t[var] >= ess_min)
                          and steps - burn >= tau_factor * tau_max)
         elapsed = time.perf_counter() - t0
-        if progress:
-            sys.stderr.write(f"\rsampling: {steps} steps x {nw} walkers, tau {tau_max:.0f}, "
-                             f"R-hat {np.nanmax(rhat):.3f}, ESS {np.nanmin(ess_b):.0f}, "
-                             f"{elapsed:.0f} s   ")
-            sys.stderr.flush()
+        bar.step(chunk, note=f"{nw} walkers, tau {tau_max:.0f}, R-hat {np.nanmax(rhat):.3f}, "
+                             f"ESS {np.nanmin(ess_b):.0f}, {elapsed:.0f} s")
         lp = sampler.get_log_prob()[burn::thin]
         if lp.shape[0] > max_kept:
             lp = lp[-max_kept:]
@@ -326,6 +329,5 @@ def run_until_converged(log_prob, x_map, cov, names, seed=0, nwalkers=None, chun
             break
         # grow the chunk so checks stay a small part of the cost
         chunk = int(min(max(chunk, steps // 2), 5000))
-    if progress:
-        sys.stderr.write("\n")
+    bar.close()
     return result

@@ -60,10 +60,10 @@ def _sha(path):
 
 def run(args):
     """Run the verb."""
+    from bayescal._status import Progress
     from bayescal.io.calibfile import read_calibration
     from bayescal.io.draws import draws_from_posterior
     from bayescal.io.posterior import read_posterior
-    from bayescal.io.progress import Progress
     from bayescal.io.stream import SurveyReader
     from bayescal.survey import apply_survey, make_plan
 

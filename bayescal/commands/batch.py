@@ -44,9 +44,9 @@ def add_arguments(p):
 
 def run(args):
     """Run the verb."""
+    from bayescal._status import Progress
     from bayescal.fleet.archive import open_archive
     from bayescal.fleet.batch import discover, run_batch
-    from bayescal.io.progress import Progress
 
     if args.workers < 0:
         raise InputError(f"--workers must be >= 0, got {args.workers}")
