@@ -22,16 +22,19 @@ from __future__ import annotations
 
 import numpy as np
 
-from bayescal.export.base import Exporter, float32_text, polar_symmetric, register
+from bayescal.export.base import (
+    Exporter,
+    float32_list,
+    float32_text,
+    off_diagonal,
+    polar_symmetric,
+    register,
+)
 
 __all__ = ["ArduPilot"]
 
 NT_PER_MG = 100.0
 OFFS_MAX_MG = 1800.0  # COMPASS_OFFS_MAX default: larger offsets fail ArduPilot's pre-arm check
-
-
-def _f32(v):
-    return [float(float32_text(x)) for x in np.ravel(v)]
 
 
 @register
@@ -48,9 +51,9 @@ class ArduPilot(Exporter):
 
     def params(self, offset_nT, matrix):
         _, S = polar_symmetric(matrix)
-        return {"OFS": _f32(-np.asarray(offset_nT) / NT_PER_MG),
-                "DIA": _f32(np.diag(S)),
-                "ODI": _f32([S[0, 1], S[0, 2], S[1, 2]]),
+        return {"OFS": float32_list(-np.asarray(offset_nT) / NT_PER_MG),
+                "DIA": float32_list(np.diag(S)),
+                "ODI": float32_list(off_diagonal(S)),
                 "SCALE": 1.0}
 
     def apply(self, params, raw_nT):

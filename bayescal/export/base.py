@@ -22,9 +22,12 @@ __all__ = [
     "ExportResult",
     "Exporter",
     "SensorExport",
+    "double_list",
     "double_text",
     "export_loss",
+    "float32_list",
     "float32_text",
+    "off_diagonal",
     "polar_symmetric",
     "register",
     "rotation_angle_deg",
@@ -81,6 +84,21 @@ def float32_text(v):
 def double_text(v):
     """Decimal text that reads back as exactly the float64 ``v`` (17 digits at most)."""
     return repr(float(v))
+
+
+def float32_list(v):
+    """The values of ``v`` (flattened) as the floats their float32 text reads back as."""
+    return [float(float32_text(x)) for x in np.ravel(v)]
+
+
+def double_list(v):
+    """The values of ``v`` (flattened) as the floats their written text reads back as."""
+    return [float(double_text(x)) for x in np.ravel(v)]
+
+
+def off_diagonal(S):
+    """The upper off-diagonal entries ``(xy, xz, yz)`` of a symmetric 3 x 3 matrix."""
+    return [S[0, 1], S[0, 2], S[1, 2]]
 
 
 def sphere_readings(offset, matrix, field_nT, n=2000):

@@ -12,7 +12,7 @@ import re
 
 import numpy as np
 
-from bayescal.export.base import Exporter, double_text, register
+from bayescal.export.base import Exporter, double_list, double_text, register
 
 __all__ = ["CHeader", "c_identifier"]
 
@@ -28,10 +28,6 @@ def c_identifier(name, taken=()):
     return s
 
 
-def _d(v):
-    return [float(double_text(x)) for x in np.ravel(v)]
-
-
 @register
 class CHeader(Exporter):
     """A C header of static const double arrays."""
@@ -42,8 +38,8 @@ class CHeader(Exporter):
     comment = "//"
 
     def params(self, offset_nT, matrix):
-        return {"hard_iron": np.array(_d(offset_nT)),
-                "soft_iron": np.array(_d(matrix)).reshape(3, 3)}
+        return {"hard_iron": np.array(double_list(offset_nT)),
+                "soft_iron": np.array(double_list(matrix)).reshape(3, 3)}
 
     def apply(self, params, raw_nT):
         return (np.asarray(raw_nT, float) - params["hard_iron"]) @ params["soft_iron"].T

@@ -12,15 +12,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from bayescal.export.base import Exporter, double_text, register
+from bayescal.export.base import Exporter, double_list, double_text, register
 
 __all__ = ["MagCal"]
 
 NT_PER_UT = 1000.0
-
-
-def _d(v):
-    return [float(double_text(x)) for x in np.ravel(v)]
 
 
 def _row(v):
@@ -38,8 +34,8 @@ class MagCal(Exporter):
 
     def params(self, offset_nT, matrix):
         A = np.asarray(matrix, float).T
-        return {"A": np.array(_d(A)).reshape(3, 3),
-                "b": np.array(_d(np.asarray(offset_nT) / NT_PER_UT)),
+        return {"A": np.array(double_list(A)).reshape(3, 3),
+                "b": np.array(double_list(np.asarray(offset_nT) / NT_PER_UT)),
                 "expmfs": float(double_text(self.field_nT / NT_PER_UT))}
 
     def apply(self, params, raw_nT):

@@ -18,7 +18,7 @@ import struct
 
 import numpy as np
 
-from bayescal.export.base import Exporter, float32_text, polar_symmetric, register
+from bayescal.export.base import Exporter, float32_list, float32_text, polar_symmetric, register
 
 __all__ = ["MotionCal", "crc16", "packet"]
 
@@ -44,10 +44,6 @@ def packet(V, invW, B):
     return body + bytes([c & 0xFF, c >> 8])
 
 
-def _f32(v):
-    return [float(float32_text(x)) for x in np.ravel(v)]
-
-
 @register
 class MotionCal(Exporter):
     """MotionCal's V, invW and B, and its 68-byte calibration packet."""
@@ -59,8 +55,8 @@ class MotionCal(Exporter):
 
     def params(self, offset_nT, matrix):
         _, S = polar_symmetric(matrix)
-        return {"V": _f32(np.asarray(offset_nT) / NT_PER_UT),
-                "invW": np.array(_f32(S)).reshape(3, 3),
+        return {"V": float32_list(np.asarray(offset_nT) / NT_PER_UT),
+                "invW": np.array(float32_list(S)).reshape(3, 3),
                 "B": float(float32_text(self.field_nT / NT_PER_UT))}
 
     def apply(self, params, raw_nT):

@@ -19,15 +19,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from bayescal.export.base import Exporter, float32_text, polar_symmetric, register
+from bayescal.export.base import (
+    Exporter,
+    float32_list,
+    float32_text,
+    off_diagonal,
+    polar_symmetric,
+    register,
+)
 
 __all__ = ["PX4"]
 
 NT_PER_GAUSS = 1e5
-
-
-def _f32(v):
-    return [float(float32_text(x)) for x in np.ravel(v)]
 
 
 @register
@@ -44,9 +47,9 @@ class PX4(Exporter):
 
     def params(self, offset_nT, matrix):
         _, S = polar_symmetric(matrix)
-        return {"OFF": _f32(np.asarray(offset_nT) / NT_PER_GAUSS),
-                "SCALE": _f32(np.diag(S)),
-                "ODIAG": _f32([S[0, 1], S[0, 2], S[1, 2]])}
+        return {"OFF": float32_list(np.asarray(offset_nT) / NT_PER_GAUSS),
+                "SCALE": float32_list(np.diag(S)),
+                "ODIAG": float32_list(off_diagonal(S))}
 
     def apply(self, params, raw_nT):
         sx, sy, sz = params["SCALE"]
