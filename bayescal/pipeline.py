@@ -11,6 +11,7 @@ it into messages and files.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 import time
 from dataclasses import dataclass
@@ -21,7 +22,7 @@ from bayescal.calib.result import Calibration
 from bayescal.calib.sanity import UNROTATED_DEG, rotation_spread, units_check
 from bayescal.calib.tensor import tensor_operator_or_none
 from bayescal.calib.twostage import calibrate_ls, coverage_warnings, residuals
-from bayescal.errors import InputError
+from bayescal.errors import CalibrationError, InputError
 from bayescal.io.runid import new_run_id
 
 __all__ = ["CalibrationRun", "calibrate", "field_for", "input_checks", "misfit_warnings",
@@ -286,8 +287,45 @@ def _richer_models(recording, array, F, fsrc, ls, seed, diag, warns):
     diag["model_selection"] = choice.diagnostics
     warns += choice.warnings
 
+def _bias_checked(post, x, F, array, fsrc, bayes_options, mode, seed, recording=None):
+    """The posterior after :func:`bayescal.bayes.biascheck.check_and_correct`.
+
+    With ``recording`` (a one-sensor array) the replicate is calibrated by the
+    one-sensor engine with the seed paper's model (no model selection).
+    """
+    from bayescal.bayes.biascheck import check_and_correct
+    from bayescal.bayes.engine import sample_posterior
+
+    ref = array.ref_index
+
+    def sample(xr, seed):
+        with np.errstate(all="ignore"):
+            ls_r = calibrate_ls(xr, F, ref, array.names)
+        if recording is not None:
+            from bayescal.bayes.choose import one_sensor_posterior
+
+            rep = dataclasses.replace(recording, fields={array.names[0]: xr[:, 0]})
+            return one_sensor_posterior(rep, array, xr, F, fsrc, ls_r, seed=seed,
+                                        max_seconds=bayes_options.get("max_seconds", 300.0),
+                                        select=False)
+        return sample_posterior(xr, F, array, ls_r, f_source=fsrc, seed=seed, **bayes_options)
+
+    try:
+        post2, report, warns = check_and_correct(post, x, F, array, sample,
+                                                 seed=seed,
+                                                 force=mode == "always")
+    except (CalibrationError, np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
+        post.diagnostics["bias_check"] = {"checked": False,
+                                          "reason": f"the replicate failed: {exc}"}
+        post.warnings.append(f"bias: the bias check could not run (the replicate failed: {exc})")
+        return post
+    post2.diagnostics["bias_check"] = report
+    post2.warnings.extend(warns)
+    return post2
+
+
 def _calibrate(recording, array, method="bayes", seed=0, progress=False, models="auto",
-               **bayes_options):
+               bias_check="auto", **bayes_options):
     """Calibrate an array from a recording.
 
     Parameters
@@ -303,6 +341,9 @@ def _calibrate(recording, array, method="bayes", seed=0, progress=False, models=
         Choose each sensor's model by PSIS-LOO (:mod:`bayescal.bayes.choose`):
         ``auto`` for arrays of one or two sensors, ``select`` always, ``base``
         never (the seed paper's model only).
+    bias_check : {"auto", "always", False}
+        The bias check of :mod:`bayescal.bayes.biascheck` (arrays of two or more
+        sensors): ``auto`` when the attitudes leave part of the sphere uncovered.
     **bayes_options
         Passed to :func:`bayescal.bayes.sample_posterior`.
 
@@ -339,9 +380,14 @@ def _calibrate(recording, array, method="bayes", seed=0, progress=False, models=
 
             post = one_sensor_posterior(recording, array, x, F, fsrc, ls, seed=seed,
                                         max_seconds=bayes_options.get("max_seconds", 300.0))
+            if bias_check:
+                post = _bias_checked(post, x, F, array, fsrc, bayes_options, bias_check, seed,
+                                     recording=recording)
         else:
             post = sample_posterior(x, F, array, ls, f_source=fsrc, seed=seed,
                                     progress=progress, **bayes_options)
+            if bias_check:   # partial coverage: a replicate of the data checks the fit's bias
+                post = _bias_checked(post, x, F, array, fsrc, bayes_options, bias_check, seed)
         cal, diag = post.calibration, post.diagnostics
         values, chains, log_prob, attrs = post.values, post.chains, post.log_prob, post.attrs
         warns += post.warnings

@@ -124,7 +124,8 @@ def choose_models(recording, array, priors, F, f_known, seed_offsets, seed_upper
     return ModelChoice(per, diag, warns)
 
 
-def one_sensor_posterior(recording, array, x, F, f_source, ls, seed=0, max_seconds=300.0):
+def one_sensor_posterior(recording, array, x, F, f_source, ls, seed=0, max_seconds=300.0,
+                         select=True):
     """The posterior of a one-sensor array: its chosen model's, exact and PSIS-checked.
 
     For one sensor the array model is the sensor's own scalar model, so the
@@ -133,7 +134,7 @@ def one_sensor_posterior(recording, array, x, F, f_source, ls, seed=0, max_secon
     the sensor type from the data when the file gives none, widened where in
     conflict), the model is chosen by PSIS-LOO, and its posterior (Laplace
     checked by PSIS, emcee on the exact posterior when the check fails) is the
-    calibration.
+    calibration. ``select=False`` keeps the seed paper's model (no selection).
 
     Returns
     -------
@@ -146,8 +147,11 @@ def one_sensor_posterior(recording, array, x, F, f_source, ls, seed=0, max_secon
 
     resolution = resolve_priors(array, ls, x, F)
     f_known = f_source == "F_ref"
-    choice = choose_models(recording, array, resolution.priors, F, f_known, ls.offsets,
-                           ls.uppers, ls.noise, seed=seed)
+    if select:
+        choice = choose_models(recording, array, resolution.priors, F, f_known, ls.offsets,
+                               ls.uppers, ls.noise, seed=seed)
+    else:   # the seed paper's model only (the bias check's replicate)
+        choice = ModelChoice(per_sensor={}, diagnostics={})
     s = array.names[0]
     sel = choice.per_sensor.get(s)
     if sel is None:                     # too few epochs to choose: the base model

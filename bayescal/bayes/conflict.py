@@ -145,6 +145,24 @@ def choose_sensor_type(offsets, noise, determined, overrides=None, raw_spread_nT
     return max(scores, key=scores.get), scores
 
 
+def _one_type(choices):
+    """One sensor type for every sensor whose type the array file does not give.
+
+    The sensors of one array are one kind of hardware: the type is chosen from
+    their pooled evidence (the sum of each sensor's log prior density of its
+    seed), not sensor by sensor, where a sensor whose seed is degenerate
+    (partial coverage) would get the narrow prior of the wrong type. Any
+    sensor that is certainly no fluxgate (its raw total field spreads too much)
+    makes the whole group MEMS, the wider prior.
+    """
+    if not choices:
+        return None
+    if any(c["raw_spread_nT"] > FLUXGATE_SPREAD_MAX_NT for c in choices):
+        return "mems"
+    total = {t: sum(c["log_density"][t] for c in choices) for t in SENSOR_TYPES}
+    return max(total, key=total.get)
+
+
 def _nice_up(v):
     """``v`` rounded up to one significant figure of 1, 2 or 5."""
     if not v > 0:
@@ -287,18 +305,24 @@ def resolve_priors(array, ls, x, F, threshold=THRESHOLD_SD):
     det = determined_offsets(x, F, ls, ref, DETERMINED_RATIO * narrowest)
     spread = np.linalg.norm(np.asarray(x, float), axis=2).std(axis=0)
     priors, chosen, conflicts, warns = [], {}, [], []
+    untyped = [i for i, s in enumerate(array.sensors) if not getattr(s, "sensor_type_given", True)]
+    for i in untyped:
+        s = array.sensors[i]
+        t, scores = choose_sensor_type(ls.offsets[i], float(ls.noise[i]), det[i], overrides,
+                                       float(spread[i]))
+        chosen[s.name] = {"sensor_type": t, "source": "data",
+                          "log_density": {k: round(v, 2) for k, v in scores.items()},
+                          "raw_spread_nT": round(float(spread[i]), 1),
+                          "offsets_used": ["xyz"[a] for a in range(3) if det[i, a]]}
+    group = _one_type([chosen[array.sensors[i].name] for i in untyped])
     for i, s in enumerate(array.sensors):
-        given = getattr(s, "sensor_type_given", True)
-        if given:
+        if i in untyped:
+            t = group
+            chosen[s.name]["sensor_type_alone"] = chosen[s.name]["sensor_type"]
+            chosen[s.name]["sensor_type"] = t
+        else:
             t = s.sensor_type
             chosen[s.name] = {"sensor_type": t, "source": "array file"}
-        else:
-            t, scores = choose_sensor_type(ls.offsets[i], float(ls.noise[i]), det[i], overrides,
-                                           float(spread[i]))
-            chosen[s.name] = {"sensor_type": t, "source": "data",
-                              "log_density": {k: round(v, 2) for k, v in scores.items()},
-                              "raw_spread_nT": round(float(spread[i]), 1),
-                              "offsets_used": ["xyz"[a] for a in range(3) if det[i, a]]}
         p = priors_for(t, overrides, path)
         cs = prior_conflicts(s.name, ls.offsets[i], ls.matrices[i], float(ls.noise[i]), p,
                              det[i], i == ref, threshold)

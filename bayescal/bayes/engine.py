@@ -18,6 +18,7 @@ from scipy import stats
 from bayescal.bayes.conflict import resolve_priors
 from bayescal.bayes.exact import ExactModel
 from bayescal.bayes.importance import importance_sample
+from bayescal.bayes.mapseed import map_seed
 from bayescal.bayes.marginal import MarginalModel
 from bayescal.bayes.model import ArrayModel
 from bayescal.bayes.sampler import (
@@ -78,12 +79,20 @@ def _implausible_seed(ls, priors, k=10.0):
     return False
 
 
+def _implausible_centre(c, ls, priors, k=10.0):
+    """True when a collapsed fit's centre (``_centred``'s dict) is implausible under the prior."""
+    return _implausible_seed(type(ls)(c["off"], c["M"], c["M"], np.asarray(c["sig"], float)),
+                             priors, k)
+
+
 def _prior_seed(ls, priors):
     """A seed at the prior's centre (no offset, identity matrices), the noise kept if sane."""
     S = len(priors)
     eye = np.repeat(np.eye(3)[None], S, axis=0)
-    noise = np.array([n if np.isfinite(n) and n > 0 else p.noise_median_nT
-                      for n, p in zip(ls.noise, priors, strict=True)])
+    # an implausible fit's noise is no better than its offsets (a degenerate ellipsoid
+    # fits the readings that did not turn): never start below the prior's median
+    noise = np.array([max(n, p.noise_median_nT) if np.isfinite(n) and n > 0
+                      else p.noise_median_nT for n, p in zip(ls.noise, priors, strict=True)])
     return type(ls)(np.zeros((S, 3)), eye.copy(), eye.copy(), noise)
 
 
@@ -258,6 +267,12 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
         start = exact.pack(o, Mx, sig, Fv)[0]
         if good.any():
             start = imp.theta[int(np.argmax(np.where(good, imp.log_p, -np.inf)))]
+        if not np.isfinite(exact.log_prob(start[None])[0]):
+            # the Gaussian's mode lies outside the support (a sign, a singular matrix):
+            # start from the centre calibration the moments were taken about
+            centre = exact.pack(exact.Oc[None], exact.Mc[None], sig, Fv)[0]
+            if np.isfinite(exact.log_prob(centre[None])[0]):
+                start = centre
         scale = np.sqrt(np.diag(imp.moments()[1])) if good.sum() > nd else np.maximum(
             1e-6, 1e-4 * np.abs(start))
         try:
@@ -385,14 +400,29 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
     priors = resolution.priors
     seed_warn = list(resolution.warnings)
     cands = []
-    for kind, start in (("ls", ls), ("prior", _prior_seed(ls, priors))):
-        if kind == "prior" and not _implausible_seed(ls, priors):
-            continue
+    for kind, start in (("ls", ls), ("prior", None)):
+        if kind == "prior":
+            if not _implausible_seed(ls, priors) and not (
+                    cands and _implausible_centre(cands[0][1], ls, priors)):
+                continue
+            try:
+                # each sensor's prior-regularised mode (bayescal.bayes.mapseed)
+                with np.errstate(all="ignore"):
+                    start = map_seed(x, F, ref, priors, fprior, not free)
+                if _implausible_seed(start, priors):
+                    start = _prior_seed(ls, priors)
+            except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+                start = _prior_seed(ls, priors)
         try:
             with np.errstate(all="ignore"):
                 cands.append((kind, _centred(x, F, ref, start, free, fprior, priors, robust)))
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):
             continue   # this start leads nowhere; the other one may
+    if len(cands) > 1:
+        # a re-centring that ran off to an implausible calibration (matrices tens of times
+        # the identity on a partial turn) is no candidate when the other start holds
+        sane = [kc for kc in cands if not _implausible_centre(kc[1], ls, priors)]
+        cands = sane or cands
     if not cands:
         # the collapsed model finds no mode from either start (data far outside the prior):
         # no fast path to check; the exact posterior is sampled from the least-squares seed

@@ -55,6 +55,12 @@ def add_arguments(p):
                    help="skip the held-out validation, which calibrates half the recording by "
                         "least squares, about a second (default: off: validation from 200 "
                         "epochs)")
+    p.add_argument("--bias-check", choices=("auto", "always", "off"), default="auto",
+                   help="the bias check (arrays of two or more sensors): a replicate of the "
+                        "recording built from the calibration itself is calibrated again and the "
+                        "draws moved back by any significant shift; auto: when the attitudes "
+                        "leave part of the sphere uncovered, which about doubles the time "
+                        "(default: auto)")
     p.add_argument("--models", choices=("auto", "select", "base"), default="auto",
                    help="choose each sensor's model by PSIS-LOO among richer ones (per-axis "
                         "noise, AR(1) residuals, F_ref offset, offset drift, axis nonlinearity, "
@@ -145,7 +151,8 @@ def run(args):
     if args.method == "bayes":
         opts = {"max_seconds": args.max_seconds, "max_steps": args.max_steps,
                 "robust": not args.no_robust, "models": args.models,
-                "path": args.posterior_path}
+                "path": args.posterior_path,
+                "bias_check": False if args.bias_check == "off" else args.bias_check}
     with OutputFolder(args.output) as out:  # locked now; files swapped in together at the end
         cal, posterior = calibrate(rec, array, method=args.method, seed=args.seed,
                                    progress=sys.stderr.isatty(), static=static,

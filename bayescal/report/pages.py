@@ -357,6 +357,12 @@ def _diag_table(p, cal):
     rows = [[lab, str(d[k]) if isinstance(d.get(k), str | bool) else
              fmt(d.get(k), "{:.4f}" if k == "rhat_max" else "{:.4g}")]  # R-hat: one rounding
             for k, lab in keys if k in d]
+    bc = d.get("bias_check")
+    if bc:
+        rows.append(["bias check (replicate of the data)",
+                     (f"|z| {bc['z_max']:.1f} vs {bc['critical_z']:.1f}: "
+                      + (f"corrected ({bc['worst']})" if bc.get("corrected") else "no bias"))
+                     if bc.get("checked") else f"not made: {bc.get('reason', '')}"])
     p.table(["from calibration.json", "value"], rows, [0.4, 0.3], size=7.5)
 
 
