@@ -22,6 +22,7 @@ standard error. ``|B|`` is linearised about the mean field (its curvature term,
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -76,11 +77,12 @@ class BandModel:
     level: float
     draws: int
     method: str | None = None
+    factor_G: np.ndarray | None = None     # square roots of cov_V (from the draws)
 
     @property
     def z(self):
         """The standard normal quantile of the band's upper edge."""
-        return float(stats.norm.ppf(0.5 + self.level / 200.0))
+        return _upper_quantile(self.level)
 
     def evaluate(self, readings, tensor=True):
         """Point values, bands and sd parts of one block of raw readings.
@@ -101,46 +103,102 @@ class BandModel:
         """
         x = np.asarray(readings, float)
         n, S, _ = x.shape
-        z = np.concatenate([x, np.ones((n, S, 1))], axis=2)           # (n, S, 4)
         fields = np.empty((n, S, 3))
-        mb = np.empty((n, S, 3))
-        cov_b = np.empty((n, S, 3, 3))
+        for s in range(S):
+            fields[:, s] = (x[:, s] - self.point_O[s]) @ self.point_M[s].T
+        # the bands in the layout (S, ., n): every product below is of contiguous rows
+        xt = np.ascontiguousarray(x.transpose(1, 2, 0))               # (S, 3, n)
+        mb = self.mean_A[:, :, :3] @ xt + self.mean_A[:, :, 3:]       # draws' mean field
+        # z^T C z, z = [x, 1], over the 10 distinct products z_k z_l, for the 6 distinct (a, c)
         k4, l4 = np.triu_indices(4)
         w4 = np.where(k4 == l4, 1.0, 2.0)
         a3, c3 = np.triu_indices(3)
-        for s in range(S):
-            fields[:, s] = (x[:, s] - self.point_O[s]) @ self.point_M[s].T
-            mb[:, s] = z[:, s] @ self.mean_A[s].T                      # draws' mean field
-            # z^T C z over the 10 distinct products z_k z_l, for the 6 distinct (a, c)
-            zz = z[:, s, k4] * z[:, s, l4]                             # (n, 10)
-            C = self.cov_A[s][a3, c3]                                  # (6, 4, 4)
-            Cr = 0.5 * (C + C.transpose(0, 2, 1))[:, k4, l4] * w4      # (6, 10)
-            c6 = zz @ Cr.T
-            cov_b[:, s, a3, c3] = c6
-            cov_b[:, s, c3, a3] = c6
+        zz = np.empty((S, 10, n))
+        for r, (k, l) in enumerate(zip(k4, l4, strict=True)):
+            if l == 3:
+                zz[:, r] = 1.0 if k == 3 else xt[:, k]
+            else:
+                np.multiply(xt[:, k], xt[:, l], out=zz[:, r])
+        C = self.cov_A[:, a3, c3]                                      # (S, 6, 4, 4)
+        Cr = 0.5 * (C + C.transpose(0, 1, 3, 2))[:, :, k4, l4] * w4    # (S, 6, 10)
         MMt = np.einsum("sab,scb->sac", self.point_M, self.point_M)    # noise of M e
-        cov_b += ((self.noise**2)[:, None, None] * MMt)[None]          # + noise
+        nMMt = (self.noise**2)[:, None, None] * MMt
+        c6 = Cr @ zz + nMMt[:, a3, c3][:, :, None]                     # (S, 6, n) + noise
         zq = self.z
-        sd_f = np.sqrt(np.maximum(np.einsum("nsaa->nsa", cov_b), 0.0))
-        out = {"fields": fields, "field_lo": mb - zq * sd_f, "field_hi": mb + zq * sd_f}
+        sd_f = np.sqrt(np.maximum(c6[:, [0, 3, 5]], 0.0))             # (a, a) in triu order
+        T3 = (2, 0, 1)                                                 # (S, 3, n) -> (n, S, 3)
+        out = {"fields": fields, "field_lo": (mb - zq * sd_f).transpose(T3),
+               "field_hi": (mb + zq * sd_f).transpose(T3)}
         F = np.sqrt(np.einsum("nsa,nsa->ns", fields, fields))
-        mF = np.sqrt(np.einsum("nsa,nsa->ns", mb, mb))
-        u = mb / np.where(mF > 0, mF, 1.0)[..., None]
-        var_F = ((u[..., :, None] * cov_b).sum(axis=-2) * u).sum(axis=-1)
+        mF = np.sqrt(np.einsum("san,san->sn", mb, mb))
+        u = mb / np.where(mF > 0, mF, 1.0)[:, None]
+        var_F = sum((1.0 if a == c else 2.0) * u[:, a] * u[:, c] * c6[:, k]
+                    for k, (a, c) in enumerate(zip(a3, c3, strict=True)))
         sd_F = np.sqrt(np.maximum(var_F, 0.0))
-        out.update(F=F, F_lo=mF - zq * sd_F, F_hi=mF + zq * sd_F)
+        out.update(F=F, F_lo=(mF - zq * sd_F).T, F_hi=(mF + zq * sd_F).T)
         if tensor and self.W is not None:
-            zf = z.reshape(n, 4 * S)
+            zf = np.concatenate([x, np.ones((n, S, 1))], axis=2).reshape(n, 4 * S)
             G = fields.reshape(n, 3 * S) @ self.W.T
             mG = zf @ self.mean_V.T
-            kk, ll = np.triu_indices(4 * S)
-            Vr = self.cov_V[:, kk, ll] * np.where(kk == ll, 1.0, 2.0)  # (6, K)
-            var_G = (zf[:, kk] * zf[:, ll]) @ Vr.T
+            var_G = self._var_G(x.reshape(n, 3 * S))
             cal_sd = np.sqrt(np.maximum(var_G, 0.0))
             sd = np.sqrt(var_G + self.noise_sd_G[None] ** 2)
             out.update(G=G, G_lo=mG - zq * sd, G_hi=mG + zq * sd,
                        G_cal_sd=cal_sd if self.draws else None)
         return out
+
+    def _var_G(self, xf):
+        """Calibration variance of the six tensor elements at readings ``xf`` (n, 3S).
+
+        With :attr:`factor_G` (from the draws), ``|R_j y|^2`` with ``y = [xf, 1]``:
+        one product of (n, 3S + 1) by (3S + 1, 6 (3S + 1)); else the quadratic
+        form over the distinct products of ``z``.
+        """
+        n = len(xf)
+        L = self.factor_G
+        if L is None:
+            S = len(self.names)
+            zf = np.concatenate([xf.reshape(n, S, 3), np.ones((n, S, 1))], axis=2)
+            zf = zf.reshape(n, 4 * S)
+            kk, ll = np.triu_indices(4 * S)
+            Vr = self.cov_V[:, kk, ll] * np.where(kk == ll, 1.0, 2.0)  # (6, K)
+            return (zf[:, kk] * zf[:, ll]) @ Vr.T
+        k = L.shape[0]
+        P = xf @ L[:-1].reshape(k - 1, -1) + L[-1].reshape(1, -1)     # y @ L
+        P *= P
+        return P.reshape(n, 6, k).sum(axis=2)
+
+
+def _factor(V, S):
+    """Square roots of the tensor elements' covariances over the draws, from the draws.
+
+    ``V`` (D, 6, 4S): element ``j`` of draw ``d`` is ``V[d, j] . z``, ``z = [x_1, 1,
+    ..., x_S, 1]``. In the coordinates ``y = [x (3S), 1]`` (the S ones merged) the
+    centred draws are factored ``Q R`` (Householder: backward stable, so
+    ``|R y|`` keeps the accuracy of the draws themselves where the quadratic form
+    would lose it to cancellation between large terms).
+
+    Returns
+    -------
+    ndarray (3S + 1, 6, 3S + 1)
+        ``L[:, j, :] = R_j^T / sqrt(D - 1)``: ``Var_j(y) = |y L_j|^2``.
+    """
+    D = V.shape[0]
+    k = 3 * S + 1
+    xs = [4 * s + a for s in range(S) for a in range(3)]
+    ones = [4 * s + 3 for s in range(S)]
+    Y = np.concatenate([V[:, :, xs], V[:, :, ones].sum(axis=2, keepdims=True)], axis=2)
+    Y = Y - Y.mean(axis=0)
+    out = np.zeros((k, 6, k))
+    for j in range(6):
+        R = np.linalg.qr(Y[:, j, :], mode="r")                       # (min(D, k), k)
+        out[:, j, :R.shape[0]] = R.T / np.sqrt(max(D - 1, 1))
+    return out
+
+
+@functools.lru_cache(maxsize=16)
+def _upper_quantile(level):
+    return float(stats.norm.ppf(0.5 + level / 200.0))
 
 
 def _augmented(offsets, matrices):
@@ -190,7 +248,7 @@ def band_model(cal, draws=None, n_draws=None, seed=0, level=90.0, operator=None)
     ddof = 1 if D > 1 else 0
     cov_A = (np.einsum("dsak,dscl->sackl", dA, dA) / max(len(A) - ddof, 1)
              if D else np.zeros((S, 3, 3, 4, 4)))
-    W = mean_V = cov_V = noise_sd = None
+    W = mean_V = cov_V = noise_sd = factor = None
     method = None
     if operator is not None:
         W = six_elements(operator.matrix.T).T                             # (6, 3S)
@@ -202,11 +260,12 @@ def band_model(cal, draws=None, n_draws=None, seed=0, level=90.0, operator=None)
                  if D else np.zeros((6, 4 * S, 4 * S)))
         noise_sd = operator.noise_sd(noise)
         method = operator.method
+        factor = _factor(V, S) if D > 1 else None
     return BandModel(names=names, mean_A=mean_A, cov_A=cov_A,
                      point_M=np.asarray(cal.matrices, float),
                      point_O=np.asarray(cal.offsets, float), noise=noise, W=W,
                      mean_V=mean_V, cov_V=cov_V, noise_sd_G=noise_sd, level=float(level),
-                     draws=D, method=method)
+                     draws=D, method=method, factor_G=factor)
 
 
 def draw_by_draw(offsets, matrices, noise, readings, W=None, level=90.0, n_noise=1, seed=0):

@@ -2,7 +2,8 @@
 
 :func:`format_block` writes a block of columns as CSV bytes with digit groups
 looked up in tables of 4-byte words (about 15 million numbers a second on one
-core); :func:`exact_decimals` finds the fewest decimals that write a column
+core; with numba installed, :mod:`bayescal.io.jitcsv` writes the same bytes
+in one compiled pass); :func:`exact_decimals` finds the fewest decimals that write a column
 exactly (it reads back as the same floats), :func:`precision_decimals` the
 decimals the data were written with.
 """
@@ -120,7 +121,7 @@ def _format_fast(V, dec):
     return buf[buf != 0].tobytes()
 
 
-def format_block(columns, decimals):
+def format_block(columns, decimals, engine="auto"):
     """CSV rows of equal-length columns, each with its own number of decimals.
 
     Parameters
@@ -129,6 +130,10 @@ def format_block(columns, decimals):
         Finite values.
     decimals : list of int or None
         Decimals per column; None: ``%.17g`` (exact, any magnitude).
+    engine : {"auto", "numpy"}
+        ``"auto"``: the compiled writer (:mod:`bayescal.io.jitcsv`, with numba
+        installed) where it writes the same bytes, else the vectorised one;
+        ``"numpy"``: the vectorised one.
 
     Returns
     -------
@@ -143,6 +148,12 @@ def format_block(columns, decimals):
     """
     if not columns or not len(columns[0]):
         return b""
+    if engine == "auto":
+        from bayescal.io.jitcsv import format_matrix
+
+        out = format_matrix(np.stack(columns), decimals)
+        if out is not None:
+            return out
     V = np.column_stack(columns)
     fast = all(d is not None and d <= _FAST_MAX_DEC for d in decimals)
     if fast:
