@@ -34,6 +34,7 @@ from bayescal.errors import InputError
 from bayescal.io.stream import (
     ChunkWriter,
     check_min_rows,
+    exact_at,
     exact_decimals,
     format_block,
     parse_block,
@@ -67,6 +68,11 @@ class ApplyPlan:
     n_draws: int | None = None
     seed: int = 0
     kept_decimals: dict = field(default_factory=dict)   # of the columns kept as read
+    check_every: int = 1          # the band check on blocks 0-3 and every this many after
+
+    def checks(self, index):
+        """True when block ``index`` gets the band check."""
+        return self.check is not None and (index < 4 or index % self.check_every == 0)
 
 
 @dataclass
@@ -79,6 +85,7 @@ class BlockResult:
     skipped: list
     worst: float
     nbytes: int = 0
+    checked: int = 0
 
 
 @dataclass
@@ -149,14 +156,18 @@ def _process_block(block, plan):
     x = ch.readings(plan.sensors)
     m = plan.model
     ev = m.evaluate(x, tensor=m.W is not None)
-    worst = 0.0
-    if plan.check is not None and m.draws:
+    worst, checked = 0.0, 0
+    if plan.checks(block.index) and m.draws:
         k = np.unique(np.linspace(0, n - 1, min(plan.check_epochs, n)).astype(int))
         worst = check_band(m, plan.check, x[k], plan.n_draws, plan.seed, n_noise=1,
                            max_draws=1000).worst
+        checked = len(k)
     def exact(c):
         """The decimals of a column kept as read: the first block's, or more when needed."""
-        d, d0 = exact_decimals(ch.data[c]), plan.kept_decimals.get(c, 0)
+        d0 = plan.kept_decimals.get(c, 0)
+        if exact_at(ch.data[c], d0):       # the usual case, one test: max(d, d0) == d0
+            return d0
+        d = exact_decimals(ch.data[c])
         return None if d is None or d0 is None else max(d, d0)
 
     cols, dec = [ch.data["t"]], [exact("t")]
@@ -189,10 +200,10 @@ def _process_block(block, plan):
             cols.append(np.full(n, m.noise_sd_G[j]))
             dec.append(sdd)
     if plan.kind == "csv":
-        payload = format_block(cols, dec)
+        payload = format_block(cols, dec, as_buffer=True)
     else:
         payload = [c if d is None else np.round(c, d) for c, d in zip(cols, dec, strict=True)]
-    return BlockResult(block.index, payload, n, ch.skipped, worst, block.nbytes)
+    return BlockResult(block.index, payload, n, ch.skipped, worst, block.nbytes, checked)
 
 
 def _tensor_decimals(field_decimals, W):
@@ -203,10 +214,13 @@ def _tensor_decimals(field_decimals, W):
 
 
 def make_plan(cal, draws, reader, level=90.0, n_draws=None, seed=0, field_bands=True,
-              out_kind="csv", skip_bad=False, check_epochs=3):
+              out_kind="csv", skip_bad=False, check_epochs=3, check_spacing=50_000):
     """The :class:`ApplyPlan` of a calibration and an opened survey.
 
     The data's precision is read from the sensor columns of the first block.
+    The Gaussian bands are checked against draw-by-draw ones at ``check_epochs``
+    epochs of each of the first 4 blocks and then of a block every about
+    ``check_spacing`` epochs (so the check costs a few per cent of the run).
 
     Returns
     -------
@@ -241,7 +255,8 @@ def make_plan(cal, draws, reader, level=90.0, n_draws=None, seed=0, field_bands=
                      tensor_decimals=_tensor_decimals(fd, model.W), field_bands=field_bands,
                      kind=out_kind, check=draws if model.draws else None,
                      check_epochs=check_epochs, n_draws=n_draws, seed=seed,
-                     kept_decimals=kept)
+                     kept_decimals=kept,
+                     check_every=max(1, round(check_spacing / reader.block_rows)))
     return plan, first, blocks
 
 
@@ -277,10 +292,9 @@ def apply_survey(plan, first, blocks, out_path, metadata, client=None, progress=
         summary.skipped += res.skipped
         if res.worst > summary.band_check_worst:
             summary.band_check_worst = res.worst
-        if plan.check is not None:
-            summary.band_check_epochs += min(plan.check_epochs, res.n)
+        summary.band_check_epochs += res.checked
         if res.n:
-            w.write(res.payload)
+            w.write(res.payload, rows=res.n)
         if progress is not None:
             progress.step(res.nbytes / 1e6,
                           note=f"block {res.index + 1}, {summary.epochs:,} epochs")

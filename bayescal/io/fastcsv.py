@@ -14,7 +14,7 @@ import numpy as np
 
 from bayescal.io.recording import format_rows
 
-__all__ = ["MAX_DECIMALS", "exact_decimals", "format_block", "precision_decimals"]
+__all__ = ["MAX_DECIMALS", "exact_at", "exact_decimals", "format_block", "precision_decimals"]
 
 MAX_DECIMALS = 12          # beyond this a column is written with %.17g
 
@@ -42,6 +42,23 @@ def exact_decimals(values, most=MAX_DECIMALS):
             if np.array_equal(back, v):
                 return d
     return None
+
+
+def exact_at(values, d):
+    """True when ``d`` decimals write every value exactly: then ``exact_decimals`` is <= d.
+
+    The test :func:`exact_decimals` makes at ``d``, so ``max(exact_decimals(v), d)
+    == d`` whenever this is True.
+    """
+    v = np.asarray(values, float)
+    if d is None or not len(v):
+        return d is not None
+    if float(np.max(np.abs(v))) * 10.0**d >= 2.0**53:
+        return False
+    s = v * 10.0**d
+    k = np.rint(s)
+    return bool(np.all(np.abs(s - k) <= 4 * np.spacing(np.maximum(np.abs(s), 1.0)))
+                and np.array_equal(k / 10.0**d, v))
 
 
 def precision_decimals(values, most=6):
@@ -121,7 +138,7 @@ def _format_fast(V, dec):
     return buf[buf != 0].tobytes()
 
 
-def format_block(columns, decimals, engine="auto"):
+def format_block(columns, decimals, engine="auto", as_buffer=False):
     """CSV rows of equal-length columns, each with its own number of decimals.
 
     Parameters
@@ -134,10 +151,12 @@ def format_block(columns, decimals, engine="auto"):
         ``"auto"``: the compiled writer (:mod:`bayescal.io.jitcsv`, with numba
         installed) where it writes the same bytes, else the vectorised one;
         ``"numpy"``: the vectorised one.
+    as_buffer : bool
+        The compiled writer's bytes may come as a uint8 array (no copy).
 
     Returns
     -------
-    bytes
+    bytes or ndarray of uint8
         ASCII.
 
     Notes
@@ -151,7 +170,7 @@ def format_block(columns, decimals, engine="auto"):
     if engine == "auto":
         from bayescal.io.jitcsv import format_matrix
 
-        out = format_matrix(np.stack(columns), decimals)
+        out = format_matrix(np.stack(columns), decimals, as_array=as_buffer)
         if out is not None:
             return out
     V = np.column_stack(columns)

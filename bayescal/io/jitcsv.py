@@ -43,61 +43,54 @@ def _compile():
     except ImportError:
         return None
     p10f = np.array([10.0**d for d in range(JIT_MAX_DECIMALS + 1)])
-    quads = np.frombuffer("".join(f"{k:04d}" for k in range(10000)).encode(), np.uint8).copy()
 
     @numba.njit(cache=True, nogil=True)
     def kernel(V, dec, out, limit):  # pragma: no cover - compiled
         C, n = V.shape
         pos = 0
-        tmp = np.empty(24, np.uint8)
-        for i in range(n):
-            for j in range(C):
-                d = dec[j]
-                x = V[j, i] * p10f[d]
-                if not (abs(x) < limit):
-                    return -1
-                K = np.int64(np.rint(x))
-                if K < 0:
-                    out[pos] = 45
-                    pos += 1
-                    K = -K
-                m = 0
-                while K >= 10000:
-                    q = K // 10000
-                    r = 4 * (K - 10000 * q)
-                    tmp[m] = quads[r + 3]
-                    tmp[m + 1] = quads[r + 2]
-                    tmp[m + 2] = quads[r + 1]
-                    tmp[m + 3] = quads[r]
-                    m += 4
-                    K = q
-                r = 4 * K
-                tmp[m] = quads[r + 3]
-                m += 1
-                if K >= 10:
-                    tmp[m] = quads[r + 2]
-                    m += 1
-                    if K >= 100:
-                        tmp[m] = quads[r + 1]
+        tile = 64
+        Kb = np.empty((tile, C), np.int64)
+        for i0 in range(0, n, tile):
+            i1 = min(i0 + tile, n)
+            for j in range(C):                       # rint(v 10^d), column by column
+                f = p10f[dec[j]]
+                for i in range(i0, i1):
+                    x = V[j, i] * f
+                    if not (abs(x) < limit):
+                        return -1
+                    Kb[i - i0, j] = np.int64(np.rint(x))
+            for i in range(i1 - i0):                 # then the rows, digits from the right
+                for j in range(C):
+                    d = dec[j]
+                    K = Kb[i, j]
+                    if K < 0:
+                        out[pos] = 45
+                        pos += 1
+                        K = -K
+                    m = 1
+                    t = 10
+                    while K >= t:
                         m += 1
-                        if K >= 1000:
-                            tmp[m] = quads[r]
-                            m += 1
-                while m <= d:
-                    tmp[m] = 48
-                    m += 1
-                w = m - d
-                for k in range(w):
-                    out[pos + k] = tmp[m - 1 - k]
-                pos += w
-                if d:
-                    out[pos] = 46
-                    pos += 1
-                    for k in range(d):
-                        out[pos + k] = tmp[d - 1 - k]
-                    pos += d
-                out[pos] = 44 if j < C - 1 else 10
-                pos += 1
+                        t *= 10
+                    if m <= d:
+                        m = d + 1
+                    end = pos + m + (1 if d else 0)
+                    p = end - 1
+                    for _ in range(d):
+                        q = K // 10
+                        out[p] = 48 + (K - 10 * q)
+                        K = q
+                        p -= 1
+                    if d:
+                        out[p] = 46
+                        p -= 1
+                    while p >= pos:
+                        q = K // 10
+                        out[p] = 48 + (K - 10 * q)
+                        K = q
+                        p -= 1
+                    out[end] = 44 if j < C - 1 else 10
+                    pos = end + 1
         return pos
 
     _kernel = kernel
@@ -109,7 +102,7 @@ def available():
     return _compile() is not None
 
 
-def format_matrix(V, decimals):
+def format_matrix(V, decimals, as_array=False):
     """CSV rows of a (C, n) block, column ``j`` with ``decimals[j]`` decimals.
 
     Parameters
@@ -117,10 +110,12 @@ def format_matrix(V, decimals):
     V : ndarray (C, n)
         The columns as rows (C-contiguous is fastest).
     decimals : list of int or None
+    as_array : bool
+        Return the bytes as a uint8 array (no copy) instead of ``bytes``.
 
     Returns
     -------
-    bytes or None
+    bytes or ndarray of uint8 or None
         The rows (ASCII, ``\\n`` ends); None when numba is missing or the block
         is outside what this writer does (see the module's docstring).
     """
@@ -130,11 +125,11 @@ def format_matrix(V, decimals):
     V = np.ascontiguousarray(V, dtype=np.float64)
     C, n = V.shape
     if n == 0 or C == 0:
-        return b""
+        return np.zeros(0, np.uint8) if as_array else b""
     dec = np.asarray(decimals, np.int64)
     width = int(np.sum(dec + 19))          # sign, 15 digits, point, decimals, separator
     out = np.empty(n * width, np.uint8)
     pos = kernel(V, dec, out, _LIMIT)
     if pos < 0:
         return None
-    return out[:pos].tobytes()
+    return out[:pos] if as_array else out[:pos].tobytes()

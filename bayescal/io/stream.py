@@ -32,7 +32,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bayescal.errors import InputError, MissingDependencyError
-from bayescal.io.fastcsv import MAX_DECIMALS, exact_decimals, format_block, precision_decimals
+from bayescal.io.fastcsv import (
+    MAX_DECIMALS,
+    exact_at,
+    exact_decimals,
+    format_block,
+    precision_decimals,
+)
 from bayescal.io.recording import (
     MIN_ROWS,
     _check_header,
@@ -45,7 +51,7 @@ from bayescal.io.recording import (
 from bayescal.io.textio import drop_rows
 
 __all__ = ["MAX_DECIMALS", "Block", "Chunk", "ChunkWriter", "SurveyReader", "check_min_rows",
-           "exact_decimals", "format_block", "parse_block", "precision_decimals"]
+           "exact_at", "exact_decimals", "format_block", "parse_block", "precision_decimals"]
 
 _AXES = ("x", "y", "z")
 PARQUET_META_KEY = b"bayescal-metadata"
@@ -466,8 +472,11 @@ class ChunkWriter:
             raise InputError(f"cannot write: {exc.strerror or exc}", self.path) from None
         return self
 
-    def write(self, payload):
-        """Write one block: CSV bytes (from :func:`format_block`) or a list of columns."""
+    def write(self, payload, rows=None):
+        """Write one block: CSV bytes (from :func:`format_block`) or a list of columns.
+
+        ``rows``: the block's rows when known (else counted).
+        """
         if self.kind == "parquet":
             import pyarrow as pa
 
@@ -476,7 +485,7 @@ class ChunkWriter:
             self.rows += len(payload[0]) if payload else 0
         else:
             self._fh.write(payload)
-            self.rows += payload.count(b"\n")
+            self.rows += bytes(payload).count(b"\n") if rows is None else int(rows)
 
     def __exit__(self, exc_type, exc, tb):
         if self._fh is not None:
