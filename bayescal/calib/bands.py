@@ -23,7 +23,7 @@ standard error. ``|B|`` is linearised about the mean field (its curvature term,
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import stats
@@ -78,6 +78,7 @@ class BandModel:
     draws: int
     method: str | None = None
     factor_G: np.ndarray | None = None     # square roots of cov_V (from the draws)
+    cache: tuple | None = field(default=None, repr=False, compare=False)
 
     @property
     def z(self):
@@ -110,20 +111,14 @@ class BandModel:
         xt = np.ascontiguousarray(x.transpose(1, 2, 0))               # (S, 3, n)
         mb = self.mean_A[:, :, :3] @ xt + self.mean_A[:, :, 3:]       # draws' mean field
         # z^T C z, z = [x, 1], over the 10 distinct products z_k z_l, for the 6 distinct (a, c)
-        k4, l4 = np.triu_indices(4)
-        w4 = np.where(k4 == l4, 1.0, 2.0)
-        a3, c3 = np.triu_indices(3)
+        k4, l4, a3, c3, Cr, nMMt, _ = self._constants()
         zz = np.empty((S, 10, n))
         for r, (k, l) in enumerate(zip(k4, l4, strict=True)):
             if l == 3:
                 zz[:, r] = 1.0 if k == 3 else xt[:, k]
             else:
                 np.multiply(xt[:, k], xt[:, l], out=zz[:, r])
-        C = self.cov_A[:, a3, c3]                                      # (S, 6, 4, 4)
-        Cr = 0.5 * (C + C.transpose(0, 1, 3, 2))[:, :, k4, l4] * w4    # (S, 6, 10)
-        MMt = np.einsum("sab,scb->sac", self.point_M, self.point_M)    # noise of M e
-        nMMt = (self.noise**2)[:, None, None] * MMt
-        c6 = Cr @ zz + nMMt[:, a3, c3][:, :, None]                     # (S, 6, n) + noise
+        c6 = Cr @ zz + nMMt                                            # (S, 6, n) + noise
         zq = self.z
         sd_f = np.sqrt(np.maximum(c6[:, [0, 3, 5]], 0.0))             # (a, a) in triu order
         T3 = (2, 0, 1)                                                 # (S, 3, n) -> (n, S, 3)
@@ -137,36 +132,58 @@ class BandModel:
         sd_F = np.sqrt(np.maximum(var_F, 0.0))
         out.update(F=F, F_lo=(mF - zq * sd_F).T, F_hi=(mF + zq * sd_F).T)
         if tensor and self.W is not None:
-            zf = np.concatenate([x, np.ones((n, S, 1))], axis=2).reshape(n, 4 * S)
+            y = np.empty((n, 3 * S + 1))                               # [x, 1]
+            y[:, :-1] = x.reshape(n, 3 * S)
+            y[:, -1] = 1.0
             G = fields.reshape(n, 3 * S) @ self.W.T
-            mG = zf @ self.mean_V.T
-            var_G = self._var_G(x.reshape(n, 3 * S))
+            mG = y @ self._constants()[6]
+            var_G = self._var_G(y)
             cal_sd = np.sqrt(np.maximum(var_G, 0.0))
             sd = np.sqrt(var_G + self.noise_sd_G[None] ** 2)
             out.update(G=G, G_lo=mG - zq * sd, G_hi=mG + zq * sd,
                        G_cal_sd=cal_sd if self.draws else None)
         return out
 
-    def _var_G(self, xf):
-        """Calibration variance of the six tensor elements at readings ``xf`` (n, 3S).
+    def _constants(self):
+        """Index sets and the moments rearranged for :meth:`evaluate` (made once)."""
+        if self.cache is None:
+            S = len(self.names)
+            k4, l4 = np.triu_indices(4)
+            w4 = np.where(k4 == l4, 1.0, 2.0)
+            a3, c3 = np.triu_indices(3)
+            C = self.cov_A[:, a3, c3]                                  # (S, 6, 4, 4)
+            Cr = 0.5 * (C + C.transpose(0, 1, 3, 2))[:, :, k4, l4] * w4  # (S, 6, 10)
+            MMt = np.einsum("sab,scb->sac", self.point_M, self.point_M)  # noise of M e
+            nMMt = ((self.noise**2)[:, None, None] * MMt)[:, a3, c3][:, :, None]
+            mV = None
+            if self.mean_V is not None:                               # over y = [x, 1]
+                xs = [4 * s + a for s in range(S) for a in range(3)]
+                ones = [4 * s + 3 for s in range(S)]
+                mV = np.concatenate([self.mean_V[:, xs], self.mean_V[:, ones].sum(axis=1,
+                                     keepdims=True)], axis=1).T      # (3S + 1, 6)
+            self.cache = (k4, l4, a3, c3, Cr, nMMt, mV)
+        return self.cache
 
-        With :attr:`factor_G` (from the draws), ``|R_j y|^2`` with ``y = [xf, 1]``:
-        one product of (n, 3S + 1) by (3S + 1, 6 (3S + 1)); else the quadratic
-        form over the distinct products of ``z``.
+    def _var_G(self, y):
+        """Calibration variance of the six tensor elements at ``y = [x, 1]`` (n, 3S + 1).
+
+        With :attr:`factor_G` (from the draws), ``|R_j y|^2``: one product of
+        (n, 3S + 1) by (3S + 1, 6 (3S + 1)), squared, summed by another; else the
+        quadratic form over the distinct products of ``z``.
         """
-        n = len(xf)
+        n = len(y)
         L = self.factor_G
         if L is None:
             S = len(self.names)
-            zf = np.concatenate([xf.reshape(n, S, 3), np.ones((n, S, 1))], axis=2)
+            zf = np.concatenate([y[:, :-1].reshape(n, S, 3), np.ones((n, S, 1))], axis=2)
             zf = zf.reshape(n, 4 * S)
             kk, ll = np.triu_indices(4 * S)
             Vr = self.cov_V[:, kk, ll] * np.where(kk == ll, 1.0, 2.0)  # (6, K)
             return (zf[:, kk] * zf[:, ll]) @ Vr.T
         k = L.shape[0]
-        P = xf @ L[:-1].reshape(k - 1, -1) + L[-1].reshape(1, -1)     # y @ L
+        P = y @ L.reshape(k, 6 * k)
         P *= P
-        return P.reshape(n, 6, k).sum(axis=2)
+        return P @ np.repeat(np.eye(6), k, axis=0)                    # sum over each j's k
 
 
 def _factor(V, S):

@@ -43,8 +43,10 @@ def _compile():
     except ImportError:
         return None
     p10f = np.array([10.0**d for d in range(JIT_MAX_DECIMALS + 1)])
+    p10i = np.array([10**k for k in range(19)], np.int64)
+    pairs = np.frombuffer("".join(f"{k:02d}" for k in range(100)).encode(), np.uint8).copy()
 
-    @numba.njit(cache=True, nogil=True)
+    @numba.njit(cache=True, nogil=True, boundscheck=False)
     def kernel(V, dec, out, limit):  # pragma: no cover - compiled
         C, n = V.shape
         pos = 0
@@ -68,27 +70,38 @@ def _compile():
                         pos += 1
                         K = -K
                     m = 1
-                    t = 10
-                    while K >= t:
+                    while m < 18 and K >= p10i[m]:
                         m += 1
-                        t *= 10
                     if m <= d:
                         m = d + 1
                     end = pos + m + (1 if d else 0)
-                    p = end - 1
-                    for _ in range(d):
-                        q = K // 10
-                        out[p] = 48 + (K - 10 * q)
+                    p = end                              # digits two at a time, from the right
+                    k = d
+                    while k >= 2:
+                        q = K // 100
+                        r = 2 * (K - 100 * q)
+                        out[p - 2] = pairs[r]
+                        out[p - 1] = pairs[r + 1]
+                        p -= 2
+                        k -= 2
                         K = q
+                    if k == 1:
+                        q = K // 10
+                        out[p - 1] = 48 + (K - 10 * q)
                         p -= 1
+                        K = q
                     if d:
+                        p -= 1
                         out[p] = 46
-                        p -= 1
-                    while p >= pos:
-                        q = K // 10
-                        out[p] = 48 + (K - 10 * q)
+                    while p - pos >= 2:
+                        q = K // 100
+                        r = 2 * (K - 100 * q)
+                        out[p - 2] = pairs[r]
+                        out[p - 1] = pairs[r + 1]
+                        p -= 2
                         K = q
-                        p -= 1
+                    if p > pos:
+                        out[pos] = 48 + K
                     out[end] = 44 if j < C - 1 else 10
                     pos = end + 1
         return pos

@@ -75,6 +75,8 @@ class Block:
         0-based block number.
     first_line : int
         1-based line (CSV) or row (Parquet) of the block's first row.
+    raw : bytes or None
+        The CSV rows as read (decoded, and checked as text, by :func:`parse_block`).
     text : str or None
         The CSV rows (``\\n`` line ends).
     columns : dict of str to ndarray or None
@@ -87,6 +89,7 @@ class Block:
 
     index: int
     first_line: int
+    raw: bytes | None = None
     text: str | None = None
     columns: dict | None = None
     t_prev: float = -np.inf
@@ -226,28 +229,13 @@ class SurveyReader:
                         rest = buf
                         continue
                 chunk, rest = buf[:cut], buf[cut:]
-                text = self._decode(chunk, line)
-                yield Block(index=k, first_line=line, text=text, t_prev=t_prev,
+                yield Block(index=k, first_line=line, raw=chunk, t_prev=t_prev,
                             nbytes=len(chunk))
-                t_prev = max(t_prev, _last_t(text, jt))
+                t_prev = max(t_prev, _last_t(_tail_text(chunk), jt))
                 line += chunk.count(b"\n")
                 k += 1
                 if not raw:
                     return
-
-    def _decode(self, chunk, line):
-        nul = chunk.find(b"\x00")
-        if nul >= 0:
-            raise InputError("binary data (NUL byte), not a CSV recording", self.path,
-                             line + chunk[:nul].count(b"\n"))
-        try:
-            text = chunk.decode("utf-8")
-        except UnicodeDecodeError as exc:
-            raise InputError(f"not UTF-8 text (byte 0x{chunk[exc.start]:02x}; binary data?)",
-                             self.path, line + chunk[:exc.start].count(b"\n")) from None
-        if "\r" in text:
-            text = text.replace("\r\n", "\n").replace("\r", "\n")
-        return text
 
     # ---------------------------------------------------------------- Parquet
     def _open_parquet(self):
@@ -291,6 +279,70 @@ class SurveyReader:
     def blocks(self):
         """Yield the file's :class:`Block` objects in order."""
         yield from (self._parquet_blocks() if self.kind == "parquet" else self._csv_blocks())
+
+
+def _decode(chunk, line, path):
+    """The text of a CSV block, or the file, line and reason it is not text."""
+    nul = chunk.find(b"\x00")
+    if nul >= 0:
+        raise InputError("binary data (NUL byte), not a CSV recording", path,
+                         line + chunk[:nul].count(b"\n"))
+    try:
+        text = chunk.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"not UTF-8 text (byte 0x{chunk[exc.start]:02x}; binary data?)",
+                         path, line + chunk[:exc.start].count(b"\n")) from None
+    if "\r" in text:
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
+    return text
+
+
+def _tail_text(chunk, lines=64):
+    """The last ``lines`` lines of a block's bytes as text (for the ``t`` of its last row)."""
+    start = len(chunk)
+    for _ in range(lines + 1):
+        start = chunk.rfind(b"\n", 0, max(start - 1, 0))
+        if start < 0:
+            break
+    return chunk[start + 1:].decode("utf-8", "replace").replace("\r", "\n")
+
+
+def _arrow_parse(raw, ncol):
+    """A clean block's rows read from its bytes by pyarrow; None when unusual or no pyarrow.
+
+    Clean: no ``#``, ``\r``, blank line or empty cell, every row ``ncol`` finite
+    numbers; anything else goes to the careful path, which names it.
+    """
+    if b"#" in raw or b"\r" in raw or b"\n\n" in raw or raw.startswith(b"\n"):
+        return None
+    try:
+        import pyarrow as pa
+        import pyarrow.csv as pcsv
+    except ImportError:
+        return None
+    names = [f"c{j}" for j in range(ncol)]
+    try:
+        tbl = pcsv.read_csv(
+            pa.py_buffer(raw),
+            read_options=pcsv.ReadOptions(column_names=names, use_threads=False,
+                                          block_size=max(len(raw) + 1, 1 << 20)),
+            parse_options=pcsv.ParseOptions(quote_char=False, newlines_in_values=False),
+            convert_options=pcsv.ConvertOptions(column_types=dict.fromkeys(names, pa.float64()),
+                                                null_values=[], strings_can_be_null=False,
+                                                quoted_strings_can_be_null=False))
+    except Exception:  # any parser complaint: the careful path names it
+        return None
+    rows = raw.count(b"\n") + (0 if raw.endswith(b"\n") else 1)
+    if tbl.num_rows != rows or tbl.num_columns != ncol:
+        return None
+    data = np.empty((rows, ncol))
+    for j, col in enumerate(tbl.columns):
+        if col.null_count:
+            return None
+        data[:, j] = col.to_numpy()
+    if not np.isfinite(data).all():
+        return None
+    return data
 
 
 def _last_t(text, jt):
@@ -357,14 +409,23 @@ def parse_block(block, header, sensors, path, skip_bad=False, saturation=None):
         At the first bad row unless ``skip_bad``.
     """
     jcol = {c: j for j, c in enumerate(header)}
-    if block.text is not None:
+    data = None
+    if block.raw is not None:
+        data = _arrow_parse(block.raw, len(header))
+        if data is not None:
+            lines, skipped = block.first_line + np.arange(len(data)), []
+        else:
+            block = Block(index=block.index, first_line=block.first_line,
+                          text=_decode(block.raw, block.first_line, path),
+                          t_prev=block.t_prev, nbytes=block.nbytes)
+    if data is None and block.text is not None:
         data = _fast_parse(block.text, len(header))
         if data is not None:
             lines, skipped = block.first_line + np.arange(len(data)), []
         else:
             data, lines, skipped = parse_table(block.text, block.first_line, header, path,
                                                skip_bad=skip_bad)
-    else:
+    elif data is None:
         data = np.column_stack([block.columns[c] for c in header])
         lines = block.first_line + np.arange(len(data))
         skipped = []
