@@ -1,6 +1,7 @@
 """Benchmark of the streaming ``bayescal apply``: epochs per second and peak memory.
 
-    .venv/bin/python scripts/bench_apply.py --epochs 1000000 3000000 [--parquet] [--workers 2]
+    .venv/bin/python scripts/bench_apply.py --epochs 1000000 10000000 [--parquet] [--workers 2]
+        [--no-numba] [--work DIR] [--keep]
 
 Calibrates the demo cross once (Bayesian, 1500 epochs), writes surveys of the given lengths
 (4 sensors at 0.01 nT, t to 1 ms: 13 columns, ~108 bytes a row), runs ``bayescal apply``
@@ -8,7 +9,12 @@ on each in a fresh process and reports wall time, CPU time, epochs per second an
 peak resident memory of the apply process (GNU time's %M; with ``--workers`` that is the
 main process only, the workers' memory is bounded by the blocks in flight). Also checks
 the Gaussian bands against the draw-by-draw ones at 200 epochs of the survey (largest and
-mean difference in Monte Carlo standard errors).
+mean difference in Monte Carlo standard errors). ``--parquet`` adds Parquet -> CSV and
+Parquet -> Parquet; ``--no-numba`` adds CSV -> CSV without the compiled writer (the output
+compared byte for byte). The survey files are deleted at the end unless ``--keep``.
+
+Measured (2 cores shared with other work; load average beside each number): see the
+issue 12 note.
 """
 
 from __future__ import annotations
@@ -38,12 +44,12 @@ def make_survey(path, n, base):
             w.write(format_block([t, *base[:k].T], [3] + [2] * 12))
 
 
-def apply(cal, survey, out, extra):
+def apply(cal, survey, out, extra, env=None):
     stats = out + ".time"
     cmd = ["/usr/bin/time", "-o", stats, "-f", "%M %U %S",
            os.path.join(BIN, "bayescal"), "apply", cal, survey, "-o", out, "--quiet", *extra]
     t0 = time.perf_counter()
-    p = subprocess.run(cmd, capture_output=True, text=True)
+    p = subprocess.run(cmd, capture_output=True, text=True, env=env)
     wall = time.perf_counter() - t0
     if p.returncode != 0:
         sys.exit(f"apply failed: {p.stderr[-1500:]}")
@@ -70,7 +76,10 @@ def main():
     ap.add_argument("--epochs", type=int, nargs="+", default=[1_000_000, 3_000_000])
     ap.add_argument("--parquet", action="store_true", help="also Parquet in (needs pyarrow)")
     ap.add_argument("--workers", type=int, default=0, help="also on a local Dask cluster")
+    ap.add_argument("--no-numba", action="store_true",
+                    help="also CSV -> CSV without numba (BAYESCAL_NO_NUMBA=1), output compared")
     ap.add_argument("--work", default=None)
+    ap.add_argument("--keep", action="store_true", help="keep the survey files")
     a = ap.parse_args()
     from bayescal.io.arrayfile import read_array
     from bayescal.io.recording import write_recording
@@ -101,27 +110,61 @@ def main():
         survey = os.path.join(work, f"survey-{n}.csv")
         if not os.path.exists(survey):
             make_survey(survey, n, base)
-        runs = [("CSV -> CSV", survey, [])]
+        plain = dict(os.environ, BAYESCAL_NO_NUMBA="1")
+        runs = [("CSV -> CSV", survey, [], ".csv", None)]
+        if a.no_numba:
+            runs.append(("CSV -> CSV, no numba", survey, [], ".csv", plain))
         if a.workers:
             runs.append((f"CSV -> CSV, Dask {a.workers} workers", survey,
-                         ["--workers", str(a.workers)]))
+                         ["--workers", str(a.workers)], ".csv", None))
+        made = [survey]
         if a.parquet:
             pq = survey[:-4] + ".parquet"
             if not os.path.exists(pq):
-                import pyarrow.csv as pc
-                import pyarrow.parquet as ppq
-
-                ppq.write_table(pc.read_csv(survey, read_options=pc.ReadOptions(skip_rows=2)),
-                                pq)
-            runs.append(("Parquet -> CSV", pq, []))
-        for label, src, extra in runs:
-            out = os.path.join(work, "out.csv")
-            wall, cpu, rss, _ = apply(cal, src, out, extra)
+                csv_to_parquet(survey, pq, base)
+            made.append(pq)
+            runs += [("Parquet -> CSV", pq, [], ".csv", None),
+                     ("Parquet -> Parquet", pq, [], ".parquet", None)]
+        first = None
+        for label, src, extra, ext, env in runs:
+            out = os.path.join(work, "out" + ext)
+            load = os.getloadavg()[0]
+            wall, cpu, rss, _ = apply(cal, src, out, extra, env)
             size = os.path.getsize(out) / 1e9
+            same = ""
+            if ext == ".csv" and src == survey:
+                digest = file_digest(out)
+                first = first or digest
+                same = ", same bytes" if digest == first else ", DIFFERENT bytes"
             os.remove(out)
             print(f"  {n:>10,} epochs x 4 sensors, {label:<28} {wall:7.1f} s wall "
                   f"({n / wall:>9,.0f} epochs/s), {cpu:7.1f} s CPU ({n / cpu:>9,.0f} "
-                  f"epochs/CPU-s), peak RSS {rss:5.0f} MB, output {size:.2f} GB")
+                  f"epochs/CPU-s), peak RSS {rss:5.0f} MB, output {size:.2f} GB, "
+                  f"load {load:.1f}{same}", flush=True)
+        if not a.keep:
+            for f in made:
+                os.remove(f)
+
+
+def file_digest(path):
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for b in iter(lambda: fh.read(1 << 22), b""):
+            h.update(b)
+    return h.hexdigest()
+
+
+def csv_to_parquet(survey, pq, base):
+    """The survey as Parquet, written in blocks (the same values as the CSV)."""
+    from bayescal.io.stream import ChunkWriter, SurveyReader, parse_block
+
+    r = SurveyReader(survey, block_rows=100_000)
+    with ChunkWriter(pq, r.metadata, r.header) as w:
+        for b in r.blocks():
+            ch = parse_block(b, r.header, r.sensors, r.path)
+            w.write([ch.data[c] for c in r.header])
 
 
 if __name__ == "__main__":

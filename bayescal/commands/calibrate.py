@@ -70,6 +70,9 @@ def add_arguments(p):
                         "URL; see 'bayescal history'; default: none)")
     p.add_argument("--build", metavar="NAME",
                    help="the build's name in the archive (default: the output folder's name)")
+    p.add_argument("--spec", metavar="SPEC.toml",
+                   help="with --archive: also archive the acceptance verdicts against this "
+                        "spec, as batch does (default: none)")
 
 
 GIVEN_FIELD_SD_NT = 100.0  #: sd of a field given on the command line (IGRF and local anomaly)
@@ -127,7 +130,14 @@ def run(args):
     """Run the verb."""
     check_outputs([("-o", args.output, "folder")],
                   {"RECORDING": args.recording, "--array": args.array,
-                   "--static": args.static})
+                   "--static": args.static, "--spec": args.spec})
+    if args.spec and not args.archive:
+        raise InputError("--spec is for the archive's verdicts: give --archive DB too")
+    spec = None
+    if args.spec:
+        from bayescal.qa.accept import read_spec
+
+        spec = read_spec(args.spec)
     array = read_array(args.array)
     array, field_given = site_field(array, args.field_nT, args.field_sd_nT, args.igrf)
     rec = read_recording(args.recording, sensors=array.names, skip_bad=args.skip_bad)
@@ -170,13 +180,20 @@ def run(args):
                          array=array)
     written = [out.final(n) for n in out.files]
     if args.archive:
-        from bayescal.fleet.archive import entry_from_calibration, open_archive
+        from bayescal.fleet.archive import open_archive
+        from bayescal.fleet.build import archive_entry
 
+        out_dir = os.path.dirname(out.final("calibration.json"))
+        acc = None
+        if spec is not None:
+            from bayescal.io.draws import load_result
+            from bayescal.qa.accept import evaluate
+
+            acc = evaluate(load_result(out_dir), spec)
         arch = open_archive(args.archive)
         try:
             build = args.build or os.path.basename(os.path.normpath(args.output))
-            arch.record(entry_from_calibration(build, cal, array,
-                                               out.final("calibration.json"), args.recording))
+            arch.record(archive_entry(build, cal, array, out_dir, args.recording, acc))
         finally:
             arch.close()
         written.append(f"archive {args.archive}")

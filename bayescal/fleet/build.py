@@ -21,7 +21,7 @@ import numpy as np
 
 from bayescal.errors import BayescalError, InputError
 
-__all__ = ["BuildFiles", "find_build", "is_complete", "outputs_of", "run_build"]
+__all__ = ["BuildFiles", "archive_entry", "find_build", "is_complete", "outputs_of", "run_build"]
 
 RESULT = "batch.json"
 QUANTILES = np.linspace(0.0, 1.0, 101)
@@ -98,6 +98,47 @@ def _figures(loaded):
     return out
 
 
+def archive_entry(build, cal, array, out_dir, recording_path=None, acceptance=None,
+                  loaded=None, figures=None):
+    """The archive entry of a calibration written to ``out_dir``: what ``batch`` records.
+
+    The headline figures with their 90 % intervals (:func:`figures_of_merit` of
+    the posterior, or of the point calibration without one) and, with an
+    ``acceptance``, the verdicts and their probabilities.
+
+    Parameters
+    ----------
+    build : str
+    cal : Calibration
+    array : ArrayConfig
+    out_dir : str
+        The folder holding calibration.json (and posterior.nc).
+    recording_path : str, optional
+    acceptance : Acceptance, optional
+    loaded : LoadedResult, optional
+        ``load_result(out_dir)`` when already made.
+    figures : dict, optional
+        The figures when already made (as :func:`_figures` returns them).
+
+    Returns
+    -------
+    dict
+        For :meth:`bayescal.fleet.archive.Archive.record`.
+    """
+    from bayescal.fleet.archive import entry_from_calibration
+
+    if figures is None:
+        if loaded is None:
+            from bayescal.io.draws import load_result
+
+            loaded = load_result(out_dir)
+        figures = _figures(loaded)
+    keep = ("label", "unit", "median", "lo", "hi")
+    return entry_from_calibration(
+        build, cal, array, os.path.join(out_dir, "calibration.json"), recording_path,
+        acceptance=acceptance, figures={k: {kk: v[kk] for kk in keep} for k, v in figures.items()})
+
+
 def run_build(files, out_root, method="bayes", report=True, seed=0, max_seconds=300.0,
               max_steps=200_000):
     """Calibrate, report and accept one build; write ``out_root/<name>/``.
@@ -170,6 +211,7 @@ def _run(files, out_dir, method, report, seed, max_seconds, max_steps):
     loaded = load_result(out_dir)
     out = {"converged": bool(cal.converged), "warnings": list(cal.warnings),
            "figures": _figures(loaded), "array": cal.array}
+    acc = None
     if spec is not None:
         from bayescal.qa.accept import evaluate
         from bayescal.report.certificate import write_certificate
@@ -179,17 +221,8 @@ def _run(files, out_dir, method, report, seed, max_seconds, max_steps):
         out["passed"] = bool(acc.passed)
         out["verdicts"] = {r.key: {"passed": bool(r.passed), "probability": float(r.probability),
                                    "limit": float(r.limit)} for r in acc.results}
-    from bayescal.fleet.archive import entry_from_calibration
-
-    out["archive_entry"] = entry_from_calibration(
-        files["name"], cal, array, os.path.join(out_dir, "calibration.json"),
-        files["recording"], figures={k: {kk: v[kk] for kk in ("label", "unit", "median", "lo",
-                                                               "hi")}
-                                     for k, v in out["figures"].items()})
-    if spec is not None:
-        e = out["archive_entry"]
-        e["passed"] = out["passed"]
-        e["verdicts"] = out["verdicts"]
+    out["archive_entry"] = archive_entry(files["name"], cal, array, out_dir, files["recording"],
+                                         acceptance=acc, figures=out["figures"])
     if not os.path.isdir(out_dir):
         raise InputError("the output folder vanished", out_dir)
     return out
