@@ -3,8 +3,9 @@ cluster, and on a separately started ``dask scheduler`` + ``dask worker`` (127.0
 
     .venv/bin/python scripts/bench_batch.py [--builds 20] [--epochs 1500] [--no-report]
 
-Prints the wall time of each run and the ratios; every run must give exit status 0 and the
-same calibrations (the sampler is seeded), which is checked.
+Prints the wall time of each run and the ratios, the CPU seconds it used (all its processes)
+and the load average (1 min) before and after it, as the machine is shared; every run must
+give exit status 0 and the same calibrations (the sampler is seeded), which is checked.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import socket
 import subprocess
@@ -29,14 +31,22 @@ def free_port():
         return s.getsockname()[1]
 
 
+def children_cpu():
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def batch(builds, out, extra):
+    """(wall s, last stderr line, load average before, load average after, CPU s of children)."""
     cmd = [os.path.join(BIN, "bayescal"), "batch", builds, "-o", out, "--quiet", *extra]
+    load0, c0 = os.getloadavg()[0], children_cpu()
     t0 = time.perf_counter()
     p = subprocess.run(cmd, capture_output=True, text=True)
     dt = time.perf_counter() - t0
     if p.returncode not in (0, 1):
         sys.exit(f"batch failed ({p.returncode}): {p.stderr[-2000:]}")
-    return dt, p.stderr.strip().splitlines()[-1]
+    return [dt, p.stderr.strip().splitlines()[-1], load0, os.getloadavg()[0],
+            children_cpu() - c0]
 
 
 def main():
@@ -79,10 +89,13 @@ def main():
         res["dask scheduler + 2 dask workers"] = batch(
             builds, out, ["--scheduler", f"tcp://127.0.0.1:{port}", *extra])
     finally:
+        c0 = children_cpu()
         for p in [*workers, sched]:
             p.terminate()
         for p in [*workers, sched]:
             p.wait(timeout=30)
+        if "dask scheduler + 2 dask workers" in res:    # the workers' CPU, counted once reaped
+            res["dask scheduler + 2 dask workers"][4] += children_cpu() - c0
     same = True
     for k in range(1, a.builds + 1):
         cals = [json.load(open(os.path.join(work, d, f"build{k:02d}", "calibration.json")))
@@ -92,8 +105,9 @@ def main():
     print(f"batch of {a.builds} simulated builds ({a.epochs} epochs, Bayesian"
           f"{', no report' if a.no_report else ', with report'}), load average "
           f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores:")
-    for name, (dt, last) in res.items():
-        print(f"  {name:<34} {dt:7.1f} s   speed-up {base / dt:4.2f}x   ({last[:90]})")
+    for name, (dt, last, l0, l1, cpu) in res.items():
+        print(f"  {name:<34} {dt:7.1f} s   speed-up {base / dt:4.2f}x   CPU {cpu:7.1f} s   "
+              f"load {l0:.1f} -> {l1:.1f}   ({last[:80]})", flush=True)
     print(f"  same calibrations in all three runs: {same}")
 
 

@@ -3,13 +3,16 @@
 A survey of hours at 1 kHz does not fit in memory as one :class:`Recording`.
 :class:`SurveyReader` opens a recording (the CSV of interfaces.md 1 or, with
 pyarrow installed, a Parquet file with the same column names) and yields it as
-blocks of raw text (CSV) or of columns (Parquet); :func:`parse_block` turns a
-block into a :class:`Chunk` with the same checks and messages as
+blocks of raw bytes (CSV) or of columns (Parquet); :func:`parse_block` turns a
+block into a :class:`Chunk` (a clean CSV block read by pyarrow's CSV reader when
+installed, else by pandas; any other by the careful row-by-row path) with the
+same checks and messages as
 :func:`~bayescal.io.recording.read_recording` (file, line, column; or the rows
 skipped and why). Blocks are plain data, so they can be parsed in another
 process (a Dask worker).
 
-:func:`format_block` writes CSV rows fast (vectorised over the whole block):
+:func:`format_block` writes CSV rows fast (vectorised over the whole block, or
+compiled with numba installed: :mod:`bayescal.io.jitcsv`, the same bytes):
 each column with a fixed number of decimals, the shortest that reads back as
 the same float (:func:`exact_decimals`) or a number of decimals chosen by the
 caller (rounding to the data's precision). :class:`ChunkWriter` writes the
@@ -310,10 +313,10 @@ def _tail_text(chunk, lines=64):
 def _arrow_parse(raw, ncol):
     """A clean block's rows read from its bytes by pyarrow; None when unusual or no pyarrow.
 
-    Clean: no ``#``, ``\r``, blank line or empty cell, every row ``ncol`` finite
+    Clean: no ``#``, quote, ``\r``, blank line or empty cell, every row ``ncol`` finite
     numbers; anything else goes to the careful path, which names it.
     """
-    if b"#" in raw or b"\r" in raw or b"\n\n" in raw or raw.startswith(b"\n"):
+    if b"#" in raw or b"\"" in raw or b"\r" in raw or b"\n\n" in raw or raw.startswith(b"\n"):
         return None
     try:
         import pyarrow as pa
@@ -367,7 +370,7 @@ def _last_t(text, jt):
 
 def _fast_parse(text, ncol):
     """Pandas' C parser on a clean block; None when anything is unusual."""
-    if "#" in text or "\n\n" in text or text.startswith("\n"):
+    if "#" in text or "\"" in text or "\n\n" in text or text.startswith("\n"):
         return None
     try:
         import pandas as pd

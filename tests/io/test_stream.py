@@ -65,6 +65,39 @@ def test_blocks_cover_the_file_and_agree_with_read_recording(write_file):
     assert r.extra == ["note"] and r.metadata["array"] == "a"
 
 
+@pytest.mark.parametrize("odd", ['"12.5"', " 12.5", "1_0", "0x10", "", "inf", "12.5e"])
+def test_pyarrow_and_pandas_and_careful_paths_agree(write_file, monkeypatch, odd):
+    """A clean block read by pyarrow gives what pandas gives; an odd cell, read_recording's."""
+    pytest.importorskip("pyarrow")
+    from bayescal.io import stream
+
+    body, _ = rows(300)
+    p = write_file("r.csv", HEAD + body)
+    _, fast = read_all(p, block_rows=64)
+    monkeypatch.setattr(stream, "_arrow_parse", lambda raw, ncol: None)
+    _, slow = read_all(p, block_rows=64)
+    for a, b in zip(fast, slow, strict=True):
+        assert all(np.array_equal(a.data[c], b.data[c]) for c in a.data)
+        assert np.array_equal(a.lines, b.lines)
+    monkeypatch.undo()
+    lines = body.splitlines(keepends=True)
+    cells = lines[200].split(",")
+    cells[1] = odd
+    lines[200] = ",".join(cells)
+    p = write_file("odd.csv", HEAD + "".join(lines))
+    try:
+        want = read_recording(p).fields["s1"]
+    except InputError as ref:
+        with pytest.raises(InputError) as mine:
+            read_all(p, block_rows=64)
+        assert str(mine.value) == str(ref)
+    else:
+        _, chunks = read_all(p, block_rows=64)
+        got = np.concatenate([np.column_stack([c.data[f"s1_{a}"] for a in "xyz"])
+                              for c in chunks])
+        assert np.array_equal(got, want)
+
+
 def test_bad_cell_in_a_later_block_named_like_read_recording(write_file):
     body, _ = rows(500)
     lines = body.splitlines(keepends=True)
