@@ -246,7 +246,9 @@ class SurveyReader:
         import pyarrow.parquet as pq
 
         try:
-            self._pq = pq.ParquetFile(self.path)
+            # pre_buffer off: with it, iter_batches keeps ~0.2 MB per batch (pyarrow 26),
+            # memory that grows with the file
+            self._pq = pq.ParquetFile(self.path, pre_buffer=False)
         except Exception as exc:  # pyarrow raises several kinds for a bad file
             raise InputError(f"not a Parquet file: {exc}", self.path) from None
         schema = self._pq.schema_arrow
@@ -504,8 +506,12 @@ class ChunkWriter:
     columns : list of str
 
     Use as a context manager; an exception removes the temporary file, so a
-    failure never leaves half a file under ``path``.
+    failure never leaves half a file under ``path``. Parquet blocks are gathered
+    into row groups of about :attr:`ROW_GROUP_BYTES` (the writer keeps every row
+    group's metadata until it closes: few large groups keep that small).
     """
+
+    ROW_GROUP_BYTES = 32 << 20
 
     def __init__(self, path, metadata, columns):
         self.path = os.fspath(path)
@@ -515,6 +521,7 @@ class ChunkWriter:
         self.kind = "parquet" if self.path.lower().endswith((".parquet", ".pq")) else "csv"
         self.rows = 0
         self._fh = self._pw = None
+        self._pending, self._pending_rows = [], 0
         dup = sorted({c for c in self.columns if self.columns.count(c) > 1})
         if dup:
             raise InputError(f"cannot write: column {dup[0]!r} would appear twice", self.path)
@@ -542,20 +549,38 @@ class ChunkWriter:
         ``rows``: the block's rows when known (else counted).
         """
         if self.kind == "parquet":
-            import pyarrow as pa
-
-            arrays = [pa.array(np.asarray(c, float)) for c in payload]
-            self._pw.write_table(pa.Table.from_arrays(arrays, names=self.columns))
-            self.rows += len(payload[0]) if payload else 0
+            n = len(payload[0]) if payload else 0
+            if n:
+                self._pending.append([np.asarray(c, float) for c in payload])
+                self._pending_rows += n
+                self.rows += n
+            if self._pending_rows * 8 * len(self.columns) >= self.ROW_GROUP_BYTES:
+                self._flush()
         else:
             self._fh.write(payload)
             self.rows += bytes(payload).count(b"\n") if rows is None else int(rows)
+
+    def _flush(self):
+        """Write the gathered Parquet blocks as one row group."""
+        if not self._pending:
+            return
+        import pyarrow as pa
+
+        arrays = [pa.array(np.concatenate([b[j] for b in self._pending]))
+                  for j in range(len(self.columns))]
+        self._pending, self._pending_rows = [], 0
+        self._pw.write_table(pa.Table.from_arrays(arrays, names=self.columns),
+                             row_group_size=1 << 30)
 
     def __exit__(self, exc_type, exc, tb):
         if self._fh is not None:
             self._fh.close()
         if self._pw is not None:
-            self._pw.close()
+            try:
+                if exc_type is None:
+                    self._flush()
+            finally:
+                self._pw.close()
         if exc_type is None:
             os.replace(self.tmp, self.path)
         elif os.path.exists(self.tmp):
