@@ -97,33 +97,31 @@ def test_calibrate_archive_stores_what_batch_stores(tmp_path):
     """Headline figures with intervals and the verdicts: calibrate --archive as batch."""
     import json
 
+    from bayescal.fleet.build import find_build, run_build
+
     build = write_builds(str(tmp_path / "builds"), 1, seed=11, epochs=600, spec=True)[0]
-    a, b = tmp_path / "batch.sqlite", tmp_path / "cal.sqlite"
-    rc, _, err = run("batch", tmp_path / "builds", "-o", tmp_path / "out", "--workers", 0,
-                     "--method", "ls", "--no-report", "--archive", a, "--quiet")
-    assert rc == 0, err
+    res = run_build(find_build(build), str(tmp_path / "out"), method="ls", report=False)
+    assert res["status"] == "ok", res
+    want = res["archive_entry"]                         # what batch archives for this build
+    db = tmp_path / "cal.sqlite"
     rc, _, err = run("calibrate", f"{build}/recording.csv", "--array", f"{build}/array.toml",
-                     "-o", tmp_path / "c", "--method", "ls", "--no-report", "--archive", b,
+                     "-o", tmp_path / "c", "--method", "ls", "--no-report", "--archive", db,
                      "--build", "build01", "--spec", f"{build}/spec.toml")
     assert rc == 0, err
-    rows = []
-    for db in (a, b):
-        arch = open_archive(str(db), create=False)
-        try:
-            [row] = arch.builds()
-        finally:
-            arch.close()
-        rows.append(row)
-    fb, fc = (json.loads(r["figures"]) for r in rows)
-    assert fc and fb.keys() == fc.keys()
-    for k, f in fc.items():
+    arch = open_archive(str(db), create=False)
+    try:
+        [row] = arch.builds()
+    finally:
+        arch.close()
+    got = json.loads(row["figures"])
+    assert got and got.keys() == want["figures"].keys()
+    for k, f in got.items():
         assert f["lo"] <= f["median"] <= f["hi"], k
-        assert (f["label"], f["unit"]) == (fb[k]["label"], fb[k]["unit"])
+        assert (f["label"], f["unit"]) == (want["figures"][k]["label"], want["figures"][k]["unit"])
         assert [f[q] for q in ("lo", "median", "hi")] == pytest.approx(
-            [fb[k][q] for q in ("lo", "median", "hi")], rel=1e-9), k
-    vb, vc = (json.loads(r["verdicts"]) for r in rows)
-    assert vc and vc == vb
-    assert rows[1]["passed"] is not None and rows[1]["passed"] == rows[0]["passed"]
+            [want["figures"][k][q] for q in ("lo", "median", "hi")], rel=1e-9), k
+    assert want["verdicts"] and json.loads(row["verdicts"]) == want["verdicts"]
+    assert row["passed"] is not None and row["passed"] == want["passed"]
     rc, _, err = run("calibrate", f"{build}/recording.csv", "--array", f"{build}/array.toml",
                      "-o", tmp_path / "d", "--method", "ls", "--spec", f"{build}/spec.toml")
     assert rc == 2 and "--archive" in err
