@@ -161,3 +161,22 @@ def test_parquet_blocks(tmp_path, write_file):
     assert r.kind == "parquet" and r.metadata["array"] == "a" and len(chunks) == 5
     got = np.concatenate([c.data["s1_y"] for c in chunks])
     assert np.array_equal(got, v[:, 1])
+
+
+def test_parquet_blocks_gathered_into_row_groups(tmp_path, monkeypatch):
+    pq = pytest.importorskip("pyarrow.parquet")
+    monkeypatch.setattr(ChunkWriter, "ROW_GROUP_BYTES", 25 * 8 * 2)   # ~25 rows of 2 columns
+    out = tmp_path / "g.parquet"
+    t = np.arange(100.0)
+    with ChunkWriter(str(out), {"array": "a"}, ["t", "v"]) as w:
+        for k in range(0, 100, 10):
+            w.write([t[k:k + 10], -t[k:k + 10]])
+    f = pq.ParquetFile(out)
+    assert f.metadata.num_row_groups == 4 and w.rows == 100      # 30, 30, 30, 10 rows
+    tbl = f.read()
+    assert np.array_equal(tbl.column("t").to_numpy(), t)
+    assert np.array_equal(tbl.column("v").to_numpy(), -t)
+    with pytest.raises(RuntimeError), ChunkWriter(str(tmp_path / "x.parquet"), {}, ["t"]) as w:
+        w.write([t])
+        raise RuntimeError("half way")
+    assert not list(tmp_path.glob("x.parquet*"))                # nothing half written
