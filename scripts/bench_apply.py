@@ -13,8 +13,16 @@ mean difference in Monte Carlo standard errors). ``--parquet`` adds Parquet -> C
 Parquet -> Parquet; ``--no-numba`` adds CSV -> CSV without the compiled writer (the output
 compared byte for byte). The survey files are deleted at the end unless ``--keep``.
 
-Measured (2 cores shared with other work; load average beside each number): see the
-issue 12 note.
+Measured 2026-12-16 on the 2 shared cores at load average 6-7.6 (others' work; per CPU-second
+is the rate the process got): epochs/s wall, epochs per CPU-second, peak RSS.
+
+  CSV -> CSV          1M:  58,100/s, 120,600/CPU-s, 476 MB  10M: 102,600/s, 204,500/CPU-s, 527 MB
+  Parquet -> CSV      1M:  65,600/s, 132,500/CPU-s, 533 MB  10M: 126,100/s, 225,700/CPU-s, 538 MB
+  Parquet -> Parquet  1M:  77,300/s, 155,000/CPU-s, 455 MB  10M: 180,600/s, 272,000/CPU-s, 475 MB
+  CSV -> CSV no numba 1M:  19,700/s,  54,900/CPU-s, 419 MB (load 4.2; the same bytes)
+
+Before (issue 12 note): 11,900-15,100/s CSV -> CSV. Bands vs draw-by-draw at 200 epochs: 3.66
+Monte Carlo standard errors at most (4000 draws x 8 noise samples).
 """
 
 from __future__ import annotations

@@ -6,6 +6,11 @@ cluster, and on a separately started ``dask scheduler`` + ``dask worker`` (127.0
 Prints the wall time of each run and the ratios, the CPU seconds it used (all its processes)
 and the load average (1 min) before and after it, as the machine is shared; every run must
 give exit status 0 and the same calibrations (the sampler is seeded), which is checked.
+
+Measured 2026-12-16 (--no-report, 20 x 1500 epochs, Bayesian; 2 cores shared, load average
+4.0 -> 8.8 during the runs): one process 174.3 s (67 s CPU); LocalCluster of 2 workers 155.9 s
+(1.12x, 117 s CPU, load 4.2 -> 7.4); dask scheduler + 2 dask workers 100.2 s (1.74x, 102 s
+CPU, load 6.9 -> 8.8); the same calibrations in all three.
 """
 
 from __future__ import annotations
