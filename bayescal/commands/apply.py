@@ -3,7 +3,9 @@
 The survey is read and written in blocks (bounded memory whatever its
 length); see :mod:`bayescal.survey` for the columns written. With
 ``--scheduler ADDRESS`` (or ``--workers N`` for a local cluster) the blocks are
-processed on Dask workers.
+processed on Dask workers. With numba installed (``pip install 'bayescal[fast]'``)
+the CSV rows are written by a compiled writer and, with pyarrow, CSV blocks are
+read by its CSV reader: the same output, several times faster.
 """
 
 from __future__ import annotations
