@@ -2,7 +2,8 @@
 
 :func:`format_block` writes a block of columns as CSV bytes with digit groups
 looked up in tables of 4-byte words (about 15 million numbers a second on one
-core); :func:`exact_decimals` finds the fewest decimals that write a column
+core; with numba installed, :mod:`bayescal.io.jitcsv` writes the same bytes
+in one compiled pass); :func:`exact_decimals` finds the fewest decimals that write a column
 exactly (it reads back as the same floats), :func:`precision_decimals` the
 decimals the data were written with.
 """
@@ -13,7 +14,7 @@ import numpy as np
 
 from bayescal.io.recording import format_rows
 
-__all__ = ["MAX_DECIMALS", "exact_decimals", "format_block", "precision_decimals"]
+__all__ = ["MAX_DECIMALS", "exact_at", "exact_decimals", "format_block", "precision_decimals"]
 
 MAX_DECIMALS = 12          # beyond this a column is written with %.17g
 
@@ -41,6 +42,23 @@ def exact_decimals(values, most=MAX_DECIMALS):
             if np.array_equal(back, v):
                 return d
     return None
+
+
+def exact_at(values, d):
+    """True when ``d`` decimals write every value exactly: then ``exact_decimals`` is <= d.
+
+    The test :func:`exact_decimals` makes at ``d``, so ``max(exact_decimals(v), d)
+    == d`` whenever this is True.
+    """
+    v = np.asarray(values, float)
+    if d is None or not len(v):
+        return d is not None
+    if float(np.max(np.abs(v))) * 10.0**d >= 2.0**53:
+        return False
+    s = v * 10.0**d
+    k = np.rint(s)
+    return bool(np.all(np.abs(s - k) <= 4 * np.spacing(np.maximum(np.abs(s), 1.0)))
+                and np.array_equal(k / 10.0**d, v))
 
 
 def precision_decimals(values, most=6):
@@ -120,7 +138,7 @@ def _format_fast(V, dec):
     return buf[buf != 0].tobytes()
 
 
-def format_block(columns, decimals):
+def format_block(columns, decimals, engine="auto", as_buffer=False):
     """CSV rows of equal-length columns, each with its own number of decimals.
 
     Parameters
@@ -129,10 +147,16 @@ def format_block(columns, decimals):
         Finite values.
     decimals : list of int or None
         Decimals per column; None: ``%.17g`` (exact, any magnitude).
+    engine : {"auto", "numpy"}
+        ``"auto"``: the compiled writer (:mod:`bayescal.io.jitcsv`, with numba
+        installed) where it writes the same bytes, else the vectorised one;
+        ``"numpy"``: the vectorised one.
+    as_buffer : bool
+        The compiled writer's bytes may come as a uint8 array (no copy).
 
     Returns
     -------
-    bytes
+    bytes or ndarray of uint8
         ASCII.
 
     Notes
@@ -143,6 +167,12 @@ def format_block(columns, decimals):
     """
     if not columns or not len(columns[0]):
         return b""
+    if engine == "auto":
+        from bayescal.io.jitcsv import format_matrix
+
+        out = format_matrix(np.stack(columns), decimals, as_array=as_buffer)
+        if out is not None:
+            return out
     V = np.column_stack(columns)
     fast = all(d is not None and d <= _FAST_MAX_DEC for d in decimals)
     if fast:

@@ -3,13 +3,16 @@
 A survey of hours at 1 kHz does not fit in memory as one :class:`Recording`.
 :class:`SurveyReader` opens a recording (the CSV of interfaces.md 1 or, with
 pyarrow installed, a Parquet file with the same column names) and yields it as
-blocks of raw text (CSV) or of columns (Parquet); :func:`parse_block` turns a
-block into a :class:`Chunk` with the same checks and messages as
+blocks of raw bytes (CSV) or of columns (Parquet); :func:`parse_block` turns a
+block into a :class:`Chunk` (a clean CSV block read by pyarrow's CSV reader when
+installed, else by pandas; any other by the careful row-by-row path) with the
+same checks and messages as
 :func:`~bayescal.io.recording.read_recording` (file, line, column; or the rows
 skipped and why). Blocks are plain data, so they can be parsed in another
 process (a Dask worker).
 
-:func:`format_block` writes CSV rows fast (vectorised over the whole block):
+:func:`format_block` writes CSV rows fast (vectorised over the whole block, or
+compiled with numba installed: :mod:`bayescal.io.jitcsv`, the same bytes):
 each column with a fixed number of decimals, the shortest that reads back as
 the same float (:func:`exact_decimals`) or a number of decimals chosen by the
 caller (rounding to the data's precision). :class:`ChunkWriter` writes the
@@ -32,7 +35,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bayescal.errors import InputError, MissingDependencyError
-from bayescal.io.fastcsv import MAX_DECIMALS, exact_decimals, format_block, precision_decimals
+from bayescal.io.fastcsv import (
+    MAX_DECIMALS,
+    exact_at,
+    exact_decimals,
+    format_block,
+    precision_decimals,
+)
 from bayescal.io.recording import (
     MIN_ROWS,
     _check_header,
@@ -45,7 +54,7 @@ from bayescal.io.recording import (
 from bayescal.io.textio import drop_rows
 
 __all__ = ["MAX_DECIMALS", "Block", "Chunk", "ChunkWriter", "SurveyReader", "check_min_rows",
-           "exact_decimals", "format_block", "parse_block", "precision_decimals"]
+           "exact_at", "exact_decimals", "format_block", "parse_block", "precision_decimals"]
 
 _AXES = ("x", "y", "z")
 PARQUET_META_KEY = b"bayescal-metadata"
@@ -69,6 +78,8 @@ class Block:
         0-based block number.
     first_line : int
         1-based line (CSV) or row (Parquet) of the block's first row.
+    raw : bytes or None
+        The CSV rows as read (decoded, and checked as text, by :func:`parse_block`).
     text : str or None
         The CSV rows (``\\n`` line ends).
     columns : dict of str to ndarray or None
@@ -81,6 +92,7 @@ class Block:
 
     index: int
     first_line: int
+    raw: bytes | None = None
     text: str | None = None
     columns: dict | None = None
     t_prev: float = -np.inf
@@ -220,28 +232,13 @@ class SurveyReader:
                         rest = buf
                         continue
                 chunk, rest = buf[:cut], buf[cut:]
-                text = self._decode(chunk, line)
-                yield Block(index=k, first_line=line, text=text, t_prev=t_prev,
+                yield Block(index=k, first_line=line, raw=chunk, t_prev=t_prev,
                             nbytes=len(chunk))
-                t_prev = max(t_prev, _last_t(text, jt))
+                t_prev = max(t_prev, _last_t(_tail_text(chunk), jt))
                 line += chunk.count(b"\n")
                 k += 1
                 if not raw:
                     return
-
-    def _decode(self, chunk, line):
-        nul = chunk.find(b"\x00")
-        if nul >= 0:
-            raise InputError("binary data (NUL byte), not a CSV recording", self.path,
-                             line + chunk[:nul].count(b"\n"))
-        try:
-            text = chunk.decode("utf-8")
-        except UnicodeDecodeError as exc:
-            raise InputError(f"not UTF-8 text (byte 0x{chunk[exc.start]:02x}; binary data?)",
-                             self.path, line + chunk[:exc.start].count(b"\n")) from None
-        if "\r" in text:
-            text = text.replace("\r\n", "\n").replace("\r", "\n")
-        return text
 
     # ---------------------------------------------------------------- Parquet
     def _open_parquet(self):
@@ -249,7 +246,9 @@ class SurveyReader:
         import pyarrow.parquet as pq
 
         try:
-            self._pq = pq.ParquetFile(self.path)
+            # pre_buffer off: with it, iter_batches keeps ~0.2 MB per batch (pyarrow 26),
+            # memory that grows with the file
+            self._pq = pq.ParquetFile(self.path, pre_buffer=False)
         except Exception as exc:  # pyarrow raises several kinds for a bad file
             raise InputError(f"not a Parquet file: {exc}", self.path) from None
         schema = self._pq.schema_arrow
@@ -287,6 +286,70 @@ class SurveyReader:
         yield from (self._parquet_blocks() if self.kind == "parquet" else self._csv_blocks())
 
 
+def _decode(chunk, line, path):
+    """The text of a CSV block, or the file, line and reason it is not text."""
+    nul = chunk.find(b"\x00")
+    if nul >= 0:
+        raise InputError("binary data (NUL byte), not a CSV recording", path,
+                         line + chunk[:nul].count(b"\n"))
+    try:
+        text = chunk.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"not UTF-8 text (byte 0x{chunk[exc.start]:02x}; binary data?)",
+                         path, line + chunk[:exc.start].count(b"\n")) from None
+    if "\r" in text:
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
+    return text
+
+
+def _tail_text(chunk, lines=64):
+    """The last ``lines`` lines of a block's bytes as text (for the ``t`` of its last row)."""
+    start = len(chunk)
+    for _ in range(lines + 1):
+        start = chunk.rfind(b"\n", 0, max(start - 1, 0))
+        if start < 0:
+            break
+    return chunk[start + 1:].decode("utf-8", "replace").replace("\r", "\n")
+
+
+def _arrow_parse(raw, ncol):
+    """A clean block's rows read from its bytes by pyarrow; None when unusual or no pyarrow.
+
+    Clean: no ``#``, quote, ``\r``, blank line or empty cell, every row ``ncol`` finite
+    numbers; anything else goes to the careful path, which names it.
+    """
+    if b"#" in raw or b"\"" in raw or b"\r" in raw or b"\n\n" in raw or raw.startswith(b"\n"):
+        return None
+    try:
+        import pyarrow as pa
+        import pyarrow.csv as pcsv
+    except ImportError:
+        return None
+    names = [f"c{j}" for j in range(ncol)]
+    try:
+        tbl = pcsv.read_csv(
+            pa.py_buffer(raw),
+            read_options=pcsv.ReadOptions(column_names=names, use_threads=False,
+                                          block_size=max(len(raw) + 1, 1 << 20)),
+            parse_options=pcsv.ParseOptions(quote_char=False, newlines_in_values=False),
+            convert_options=pcsv.ConvertOptions(column_types=dict.fromkeys(names, pa.float64()),
+                                                null_values=[], strings_can_be_null=False,
+                                                quoted_strings_can_be_null=False))
+    except Exception:  # any parser complaint: the careful path names it
+        return None
+    rows = raw.count(b"\n") + (0 if raw.endswith(b"\n") else 1)
+    if tbl.num_rows != rows or tbl.num_columns != ncol:
+        return None
+    data = np.empty((rows, ncol))
+    for j, col in enumerate(tbl.columns):
+        if col.null_count:
+            return None
+        data[:, j] = col.to_numpy()
+    if not np.isfinite(data).all():
+        return None
+    return data
+
+
 def _last_t(text, jt):
     """The ``t`` of the last row of a block that has one (for the next block's check)."""
     end = len(text)
@@ -309,7 +372,7 @@ def _last_t(text, jt):
 
 def _fast_parse(text, ncol):
     """Pandas' C parser on a clean block; None when anything is unusual."""
-    if "#" in text or "\n\n" in text or text.startswith("\n"):
+    if "#" in text or "\"" in text or "\n\n" in text or text.startswith("\n"):
         return None
     try:
         import pandas as pd
@@ -351,14 +414,23 @@ def parse_block(block, header, sensors, path, skip_bad=False, saturation=None):
         At the first bad row unless ``skip_bad``.
     """
     jcol = {c: j for j, c in enumerate(header)}
-    if block.text is not None:
+    data = None
+    if block.raw is not None:
+        data = _arrow_parse(block.raw, len(header))
+        if data is not None:
+            lines, skipped = block.first_line + np.arange(len(data)), []
+        else:
+            block = Block(index=block.index, first_line=block.first_line,
+                          text=_decode(block.raw, block.first_line, path),
+                          t_prev=block.t_prev, nbytes=block.nbytes)
+    if data is None and block.text is not None:
         data = _fast_parse(block.text, len(header))
         if data is not None:
             lines, skipped = block.first_line + np.arange(len(data)), []
         else:
             data, lines, skipped = parse_table(block.text, block.first_line, header, path,
                                                skip_bad=skip_bad)
-    else:
+    elif data is None:
         data = np.column_stack([block.columns[c] for c in header])
         lines = block.first_line + np.arange(len(data))
         skipped = []
@@ -434,8 +506,12 @@ class ChunkWriter:
     columns : list of str
 
     Use as a context manager; an exception removes the temporary file, so a
-    failure never leaves half a file under ``path``.
+    failure never leaves half a file under ``path``. Parquet blocks are gathered
+    into row groups of about :attr:`ROW_GROUP_BYTES` (the writer keeps every row
+    group's metadata until it closes: few large groups keep that small).
     """
+
+    ROW_GROUP_BYTES = 32 << 20
 
     def __init__(self, path, metadata, columns):
         self.path = os.fspath(path)
@@ -445,6 +521,7 @@ class ChunkWriter:
         self.kind = "parquet" if self.path.lower().endswith((".parquet", ".pq")) else "csv"
         self.rows = 0
         self._fh = self._pw = None
+        self._pending, self._pending_rows = [], 0
         dup = sorted({c for c in self.columns if self.columns.count(c) > 1})
         if dup:
             raise InputError(f"cannot write: column {dup[0]!r} would appear twice", self.path)
@@ -466,23 +543,44 @@ class ChunkWriter:
             raise InputError(f"cannot write: {exc.strerror or exc}", self.path) from None
         return self
 
-    def write(self, payload):
-        """Write one block: CSV bytes (from :func:`format_block`) or a list of columns."""
-        if self.kind == "parquet":
-            import pyarrow as pa
+    def write(self, payload, rows=None):
+        """Write one block: CSV bytes (from :func:`format_block`) or a list of columns.
 
-            arrays = [pa.array(np.asarray(c, float)) for c in payload]
-            self._pw.write_table(pa.Table.from_arrays(arrays, names=self.columns))
-            self.rows += len(payload[0]) if payload else 0
+        ``rows``: the block's rows when known (else counted).
+        """
+        if self.kind == "parquet":
+            n = len(payload[0]) if payload else 0
+            if n:
+                self._pending.append([np.asarray(c, float) for c in payload])
+                self._pending_rows += n
+                self.rows += n
+            if self._pending_rows * 8 * len(self.columns) >= self.ROW_GROUP_BYTES:
+                self._flush()
         else:
             self._fh.write(payload)
-            self.rows += payload.count(b"\n")
+            self.rows += bytes(payload).count(b"\n") if rows is None else int(rows)
+
+    def _flush(self):
+        """Write the gathered Parquet blocks as one row group."""
+        if not self._pending:
+            return
+        import pyarrow as pa
+
+        arrays = [pa.array(np.concatenate([b[j] for b in self._pending]))
+                  for j in range(len(self.columns))]
+        self._pending, self._pending_rows = [], 0
+        self._pw.write_table(pa.Table.from_arrays(arrays, names=self.columns),
+                             row_group_size=1 << 30)
 
     def __exit__(self, exc_type, exc, tb):
         if self._fh is not None:
             self._fh.close()
         if self._pw is not None:
-            self._pw.close()
+            try:
+                if exc_type is None:
+                    self._flush()
+            finally:
+                self._pw.close()
         if exc_type is None:
             os.replace(self.tmp, self.path)
         elif os.path.exists(self.tmp):

@@ -91,3 +91,37 @@ def test_calibrate_archive(drifting, tmp_path):
         assert np.allclose([c.delta for c in h.changes], 0.0)
     finally:
         arch.close()
+
+
+def test_calibrate_archive_stores_what_batch_stores(tmp_path):
+    """Headline figures with intervals and the verdicts: calibrate --archive as batch."""
+    import json
+
+    from bayescal.fleet.build import find_build, run_build
+
+    build = write_builds(str(tmp_path / "builds"), 1, seed=11, epochs=600, spec=True)[0]
+    res = run_build(find_build(build), str(tmp_path / "out"), method="ls", report=False)
+    assert res["status"] == "ok", res
+    want = res["archive_entry"]                         # what batch archives for this build
+    db = tmp_path / "cal.sqlite"
+    rc, _, err = run("calibrate", f"{build}/recording.csv", "--array", f"{build}/array.toml",
+                     "-o", tmp_path / "c", "--method", "ls", "--no-report", "--archive", db,
+                     "--build", "build01", "--spec", f"{build}/spec.toml")
+    assert rc == 0, err
+    arch = open_archive(str(db), create=False)
+    try:
+        [row] = arch.builds()
+    finally:
+        arch.close()
+    got = json.loads(row["figures"])
+    assert got and got.keys() == want["figures"].keys()
+    for k, f in got.items():
+        assert f["lo"] <= f["median"] <= f["hi"], k
+        assert (f["label"], f["unit"]) == (want["figures"][k]["label"], want["figures"][k]["unit"])
+        assert [f[q] for q in ("lo", "median", "hi")] == pytest.approx(
+            [want["figures"][k][q] for q in ("lo", "median", "hi")], rel=1e-9), k
+    assert want["verdicts"] and json.loads(row["verdicts"]) == want["verdicts"]
+    assert row["passed"] is not None and row["passed"] == want["passed"]
+    rc, _, err = run("calibrate", f"{build}/recording.csv", "--array", f"{build}/array.toml",
+                     "-o", tmp_path / "d", "--method", "ls", "--spec", f"{build}/spec.toml")
+    assert rc == 2 and "--archive" in err

@@ -65,6 +65,39 @@ def test_blocks_cover_the_file_and_agree_with_read_recording(write_file):
     assert r.extra == ["note"] and r.metadata["array"] == "a"
 
 
+@pytest.mark.parametrize("odd", ['"12.5"', " 12.5", "1_0", "0x10", "", "inf", "12.5e"])
+def test_pyarrow_and_pandas_and_careful_paths_agree(write_file, monkeypatch, odd):
+    """A clean block read by pyarrow gives what pandas gives; an odd cell, read_recording's."""
+    pytest.importorskip("pyarrow")
+    from bayescal.io import stream
+
+    body, _ = rows(300)
+    p = write_file("r.csv", HEAD + body)
+    _, fast = read_all(p, block_rows=64)
+    monkeypatch.setattr(stream, "_arrow_parse", lambda raw, ncol: None)
+    _, slow = read_all(p, block_rows=64)
+    for a, b in zip(fast, slow, strict=True):
+        assert all(np.array_equal(a.data[c], b.data[c]) for c in a.data)
+        assert np.array_equal(a.lines, b.lines)
+    monkeypatch.undo()
+    lines = body.splitlines(keepends=True)
+    cells = lines[200].split(",")
+    cells[1] = odd
+    lines[200] = ",".join(cells)
+    p = write_file("odd.csv", HEAD + "".join(lines))
+    try:
+        want = read_recording(p).fields["s1"]
+    except InputError as ref:
+        with pytest.raises(InputError) as mine:
+            read_all(p, block_rows=64)
+        assert str(mine.value) == str(ref)
+    else:
+        _, chunks = read_all(p, block_rows=64)
+        got = np.concatenate([np.column_stack([c.data[f"s1_{a}"] for a in "xyz"])
+                              for c in chunks])
+        assert np.array_equal(got, want)
+
+
 def test_bad_cell_in_a_later_block_named_like_read_recording(write_file):
     body, _ = rows(500)
     lines = body.splitlines(keepends=True)
@@ -128,3 +161,22 @@ def test_parquet_blocks(tmp_path, write_file):
     assert r.kind == "parquet" and r.metadata["array"] == "a" and len(chunks) == 5
     got = np.concatenate([c.data["s1_y"] for c in chunks])
     assert np.array_equal(got, v[:, 1])
+
+
+def test_parquet_blocks_gathered_into_row_groups(tmp_path, monkeypatch):
+    pq = pytest.importorskip("pyarrow.parquet")
+    monkeypatch.setattr(ChunkWriter, "ROW_GROUP_BYTES", 25 * 8 * 2)   # ~25 rows of 2 columns
+    out = tmp_path / "g.parquet"
+    t = np.arange(100.0)
+    with ChunkWriter(str(out), {"array": "a"}, ["t", "v"]) as w:
+        for k in range(0, 100, 10):
+            w.write([t[k:k + 10], -t[k:k + 10]])
+    f = pq.ParquetFile(out)
+    assert f.metadata.num_row_groups == 4 and w.rows == 100      # 30, 30, 30, 10 rows
+    tbl = f.read()
+    assert np.array_equal(tbl.column("t").to_numpy(), t)
+    assert np.array_equal(tbl.column("v").to_numpy(), -t)
+    with pytest.raises(RuntimeError), ChunkWriter(str(tmp_path / "x.parquet"), {}, ["t"]) as w:
+        w.write([t])
+        raise RuntimeError("half way")
+    assert not list(tmp_path.glob("x.parquet*"))                # nothing half written
