@@ -85,6 +85,15 @@ def _implausible_centre(c, ls, priors, k=10.0):
                              priors, k)
 
 
+def _map_start(x, F, ref, priors, fprior, free):
+    """Each sensor's prior-regularised mode (:func:`bayescal.bayes.mapseed.map_seed`) or None."""
+    try:
+        with np.errstate(all="ignore"):
+            return map_seed(x, F, ref, priors, fprior, not free)
+    except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+        return None
+
+
 def _prior_seed(ls, priors):
     """A seed at the prior's centre (no offset, identity matrices), the noise kept if sane."""
     S = len(priors)
@@ -399,20 +408,16 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
     resolution = resolve_priors(array, ls, x, F)
     priors = resolution.priors
     seed_warn = list(resolution.warnings)
-    cands = []
+    cands, map_start = [], None
     for kind, start in (("ls", ls), ("prior", None)):
         if kind == "prior":
             if not _implausible_seed(ls, priors) and not (
                     cands and _implausible_centre(cands[0][1], ls, priors)):
                 continue
-            try:
-                # each sensor's prior-regularised mode (bayescal.bayes.mapseed)
-                with np.errstate(all="ignore"):
-                    start = map_seed(x, F, ref, priors, fprior, not free)
-                if _implausible_seed(start, priors):
-                    start = _prior_seed(ls, priors)
-            except (np.linalg.LinAlgError, ValueError, FloatingPointError):
-                start = _prior_seed(ls, priors)
+            # each sensor's prior-regularised mode (bayescal.bayes.mapseed)
+            map_start = _map_start(x, F, ref, priors, fprior, free)
+            start = (map_start if map_start is not None and not _implausible_seed(
+                map_start, priors) else _prior_seed(ls, priors))
         try:
             with np.errstate(all="ignore"):
                 cands.append((kind, _centred(x, F, ref, start, free, fprior, priors, robust)))
@@ -423,20 +428,29 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
         # the identity on a partial turn) is no candidate when the other start holds
         sane = [kc for kc in cands if not _implausible_centre(kc[1], ls, priors)]
         cands = sane or cands
+    if (cands and all(_implausible_centre(c, ls, priors) for _, c in cands)
+            and _implausible_seed(ls, priors)):
+        cands = []     # every collapsed fit ran off: none is a fast path worth checking
     if not cands:
-        # the collapsed model finds no mode from either start (data far outside the prior):
-        # no fast path to check; the exact posterior is sampled from the least-squares seed
+        # the collapsed model finds no plausible mode from either start (data far outside the
+        # prior, or a partial turn): no fast path to check; the exact posterior is sampled
+        # from the prior-regularised seed, else the least-squares one
         good = np.all(np.isfinite(ls.noise)) and np.all(np.isfinite(ls.offsets))
         st = ls if good else _prior_seed(ls, priors)
+        ms = _map_start(x, F, ref, priors, fprior, free) if map_start is None else map_start
+        what = "least-squares seed"
+        if ms is not None and not _implausible_seed(ms, priors):
+            st, good, what = ms, True, "prior-regularised seed of each sensor"
         sig0 = np.maximum(st.noise, 1e-6 * fprior[0])
         cands = [("ls" if good else "prior",
                   {"mm": None, "phi_map": np.concatenate([np.log(sig0), [fprior[0]] if free
                                                           else []]),
                    "cov": None, "off": st.offsets, "M": st.matrices, "sig": sig0,
                    "Fc": fprior[0] if free else float(np.mean(F)), "weights": np.ones(len(x))})]
-        seed_warn.append("approximation: the collapsed Gaussian found no mode (the data lie far "
-                         "outside the prior: check sensor_type and [priors]); the exact "
-                         "posterior was sampled from the least-squares seed without it")
+        seed_warn.append("approximation: the collapsed Gaussian found no plausible mode (the "
+                         "data lie far outside the prior, or the attitudes leave it degenerate: "
+                         "check sensor_type and [priors], record more of the sphere); the exact "
+                         f"posterior was sampled from the {what} without it")
     if len(cands) > 1:
         # the start whose mode the EXACT posterior prefers (the same epoch weights for both)
         w_common = np.minimum(cands[0][1]["weights"], cands[1][1]["weights"])
@@ -452,7 +466,7 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
         # turn puts the ellipsoid's centre anywhere along the missing axis)
         seed_warn.append("seed: the least-squares calibration is implausible under the prior "
                          "(the attitudes do not determine it); the posterior was started from "
-                         "the prior's centre instead")
+                         "each sensor's prior-regularised mode instead")
     mm, phi_map, cov, weights = c["mm"], c["phi_map"], c["cov"], c["weights"]
     off, M = c["off"], c["M"]
     rng = np.random.default_rng(seed)
