@@ -25,7 +25,7 @@ from bayescal.errors import InputError
 from bayescal.io.runid import new_run_id
 
 __all__ = ["CalibrationRun", "calibrate", "field_for", "input_checks", "misfit_warnings",
-           "single_thread_blas", "static_noise"]
+           "model_readings", "single_thread_blas", "static_noise"]
 
 MISFIT_RATIO = 1.5   # posterior noise above this many times the static noise is a misfit
 
@@ -286,6 +286,39 @@ def _richer_models(recording, array, F, fsrc, ls, seed, diag, warns):
     diag["model_selection"] = choice.diagnostics
     warns += choice.warnings
 
+def model_readings(diag, recording, names, x, F, factor=None):
+    """Readings and field as the chosen model sees them: ``(x - delta, F + c, model name)``.
+
+    For a one-sensor calibration whose chosen model has terms (drift,
+    nonlinearity, temperature, eddy currents) or an F_ref offset
+    (:func:`bayescal.bayes.choose.chosen_correction`), its residuals are those
+    of the corrected readings; otherwise ``x`` and ``F`` themselves and the
+    name of the model the calibration is (``"base"`` for an array).
+    """
+    from bayescal.bayes.choose import chosen_correction
+
+    corr = chosen_correction(diag, recording, names, factor=factor)
+    model = str(diag.get("chosen_model") or "base") if len(names) == 1 else "base"
+    if corr is None:
+        return x, F, model
+    delta, c, model = corr
+    return x - delta, np.asarray(F, float) + c[0], model
+
+
+def _array_pointwise(x, F, values, fsrc):
+    """Per-epoch log likelihoods of the array model's draws (:mod:`bayescal.bayes.pointwise`)."""
+    from bayescal.bayes.pointwise import Pointwise, array_loglik, epoch_subset
+
+    D = len(values["offset_nT"])
+    ep = epoch_subset(len(x), D)
+    free = fsrc != "F_ref"
+    ll = array_loglik(x[ep], F[ep], values["offset_nT"], values["matrix"], values["noise_nT"],
+                      field=np.asarray(values["field_total_nT"], float) if free else None)
+    S = x.shape[1]
+    return Pointwise(ll, ep, len(x), f"each epoch's {3 * S} readings (nT) under the array "
+                     "model (bayescal.bayes.exact), the robust weights not applied", 3 * S)
+
+
 def _calibrate(recording, array, method="bayes", seed=0, progress=False, models="auto",
                **bayes_options):
     """Calibrate an array from a recording.
@@ -331,6 +364,7 @@ def _calibrate(recording, array, method="bayes", seed=0, progress=False, models=
         diag = {"method": "ls", "converged": True}
     else:
         from bayescal.bayes.engine import sample_posterior
+        from bayescal.bayes.pointwise import pointwise_loo
         from bayescal.io.posterior import posterior_tree
 
         one = len(names) == 1 and models != "base"
@@ -347,13 +381,21 @@ def _calibrate(recording, array, method="bayes", seed=0, progress=False, models=
         warns += post.warnings
         if not one and _select_models(models, len(names), recording.n):
             _richer_models(recording, array, F, fsrc, ls, seed, diag, warns)
-        posterior = posterior_tree(values, chains, names, log_prob, attrs)
+        pw = post.pointwise if post.pointwise is not None else _array_pointwise(
+            x, F, values, fsrc)
+        diag["loo"] = pointwise_loo(pw)
+        observed = {"readings": x[pw.epochs], "t": np.asarray(recording.t, float)[pw.epochs],
+                    "F_ref": F[pw.epochs] if fsrc == "F_ref" else None}
+        posterior = posterior_tree(values, chains, names, log_prob, attrs, pointwise=pw,
+                                   observed=observed)
     F_res = F
     if fsrc != "F_ref" and cal.field_total.get("mean") is not None:
         F_res = np.full(len(F), float(cal.field_total["mean"]))  # the estimated site field
-    res = residuals(x, cal.offsets, cal.matrices, F_res, tensor_op=op)
+    x_res, F_mod, model = model_readings(diag, recording, names, x, F_res, factor=1.0)
+    res = residuals(x_res, cal.offsets, cal.matrices, F_mod, tensor_op=op)
+    res["tmi_rms_nT"]["raw"] = residuals(x, cal.offsets, cal.matrices, F_res)["tmi_rms_nT"]["raw"]
     cal.residuals = {"tmi_rms_nT": {k: dict(zip(names, map(float, v), strict=True))
-                                    for k, v in res["tmi_rms_nT"].items()}}
+                                    for k, v in res["tmi_rms_nT"].items()}, "model": model}
     if op is not None:
         cal.residuals["tensor_rms_nT_per_m"] = res["tensor_rms_nT_per_m"]
         cal.residuals["tensor_noise_floor_nT_per_m"] = float(op.noise_floor(cal.noise))

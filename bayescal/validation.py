@@ -16,6 +16,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from bayescal.bayes.choose import chosen_correction
 from bayescal.bayes.priors import priors_for
 from bayescal.calib.checks import check_warnings, find_temperature, model_checks
 from bayescal.calib.holdout import MIN_EPOCHS, holdout_warnings
@@ -23,6 +24,7 @@ from bayescal.calib.holdout import holdout as run_holdout
 from bayescal.calib.twostage import calibrate_ls, coverage_warnings
 from bayescal.calib.units import field_sanity, fold_scale
 from bayescal.errors import InputError
+from bayescal.io.posterior import fold_units
 
 __all__ = ["Units", "after_calibration", "before_calibration", "field_used"]
 
@@ -111,10 +113,7 @@ def _fold(cal, posterior, g):
                 if q.get(key, {}).get(part) is not None:
                     q[key][part] = np.asarray(q[key][part], float) * f
     if posterior is not None:
-        post = posterior["posterior"]
-        for key, f in (("offset_nT", 1.0 / g), ("matrix", g), ("scale", 1.0 / g)):
-            if key in post.data_vars:
-                posterior["posterior"][key] = post[key] * f
+        fold_units(posterior, g)
 
 
 def _posterior_draws(posterior, names):
@@ -188,6 +187,11 @@ def _after(cal, posterior, recording, array, units, holdout, seed):
     cal.diagnostics["units"] = units.report
     x = recording.stacked(names)
     F = field_used(cal, recording)
+    # the chosen model's residuals: its terms' corrections applied (one-sensor calibrations)
+    corr = chosen_correction(cal.diagnostics, recording, names)
+    model = "base"
+    if corr is not None:
+        x, F, model = x - corr[0], F + corr[1][0], corr[2]
     tname, temp = find_temperature(recording.extra)
     if not (np.all(np.isfinite(cal.offsets)) and np.all(np.isfinite(cal.matrices))
             and np.all(np.abs(cal.matrices) < 1e12)):
@@ -199,6 +203,8 @@ def _after(cal, posterior, recording, array, units, holdout, seed):
                           cal.noise, names, temperature=temp)
     if tname:
         checks["temperature_column"] = tname
+    checks["model"] = (str(cal.diagnostics.get("chosen_model") or "base") if len(names) == 1
+                       else "base")
     cal.diagnostics["model_checks"] = checks
     keep, spike_line = _spike_words(cal, checks)
     warns = keep + list(units.warnings) + check_warnings(checks) + spike_line
@@ -207,6 +213,9 @@ def _after(cal, posterior, recording, array, units, holdout, seed):
         determined = all(bool(cov.get(s, {}).get("adequate", True)) for s in names)
         h = run_holdout(x, F, array.ref_index, names, draws=_posterior_draws(posterior, names),
                         seed=seed, determined=determined)
+        if corr is not None:
+            h["model"] = (f"{model}: its terms at their posterior means (fitted to the whole "
+                          "recording), offsets and matrix refitted on the training blocks")
         cal.diagnostics["holdout"] = h
         warns += holdout_warnings(h)
     elif holdout:

@@ -213,7 +213,21 @@ def one_sensor_posterior(recording, array, x, F, f_source, ls, seed=0, max_secon
                      "attitudes, or raise --max-seconds")
     lp = post.model.log_prob(post.draws).reshape(chains, -1)
     return PosteriorResult(calibration=cal, values=values, chains=chains, log_prob=lp,
-                           attrs=attrs, diagnostics=diag, warnings=warns)
+                           attrs=attrs, diagnostics=diag, warnings=warns,
+                           pointwise=_pointwise(post, chosen))
+
+
+def _pointwise(post, chosen):
+    """The chosen model's per-epoch log likelihoods of the draws (bounded in size)."""
+    from bayescal.bayes.pointwise import Pointwise, epoch_subset, sensor_loglik
+
+    N = post.model.data.n
+    ep = epoch_subset(N, len(post.draws))
+    ll = sensor_loglik(post.model, post.draws, ep)
+    what = ("each epoch's raw normal displacement (nT) under the one-sensor model "
+            f"'{chosen}'" + (", given the epoch before (AR(1) residuals)"
+                             if post.model.spec.ar1 else ""))
+    return Pointwise(ll, ep, N, what, 1)
 
 
 def _values_one_sensor_post(post, F_site):
@@ -225,3 +239,62 @@ def _values_one_sensor_post(post, F_site):
     return {"offset_nT": p["offset"][:, None, :], "matrix": M,
             "noise_nT": np.exp(p["log_noise"]).mean(axis=1)[:, None], "field_total_nT": Fd,
             **derived_quantities(M), "tmi_rms_nT": np.sqrt(np.mean(d**2, axis=1))[:, None]}
+
+
+def chosen_correction(diagnostics, recording, names, factor=None):
+    """The chosen one-sensor model's corrections per epoch, from a calibration's diagnostics.
+
+    For a one-sensor array the chosen model (``diagnostics["chosen_model"]``,
+    e.g. ``"ar1+nonlinearity+drift"``) *is* the calibration, so its residuals
+    are ``|U (x - O - delta)| - (F + c)``: ``delta`` the terms' corrections
+    (:mod:`bayescal.bayes.terms`) at their posterior means
+    (``diagnostics["model_selection"][s]["coefficients"]``), ``c`` the F_ref
+    offset. Everything needed is in ``calibration.json`` and the recording, so
+    the report regenerated later shows the same residuals.
+
+    Parameters
+    ----------
+    diagnostics : dict
+        The calibration's diagnostics.
+    recording : Recording
+        The recording as given (raw units).
+    names : list of str
+    factor : float, optional
+        The units factor the calibration was made at (``diagnostics["units"]
+        ["applied_factor"]``; read from there by default).
+
+    Returns
+    -------
+    (delta (N, S, 3), f_offset (S,), model) or None
+        None when the calibration is the seed paper's model (every array of two
+        or more sensors, whose joint posterior is that model).
+    """
+    chosen = str(diagnostics.get("chosen_model") or "base")
+    sel = (diagnostics.get("model_selection") or {})
+    if len(names) != 1 or chosen.startswith("base") or names[0] not in sel:
+        return None
+    info = sel[names[0]]
+    if info.get("chosen") != chosen:
+        return None
+    coef = info.get("coefficients") or {}
+    g = factor if factor is not None else (diagnostics.get("units") or {}).get("applied_factor")
+    g = float(g) if g else 1.0
+    from bayescal.bayes.terms import TERMS
+
+    terms = [p for p in chosen.split("+") if p in TERMS]
+    F = recording.f_ref if recording.f_ref is not None else np.full(recording.n, 5e4)
+    data = sensor_data(recording, names, 0, F, recording.f_ref is not None, 0.0)
+    if g != 1.0:   # the terms were fitted to the readings scaled by g
+        from dataclasses import replace
+
+        data = replace(data, x=data.x * g)
+    delta = np.zeros((recording.n, 3))
+    for t in terms:
+        term = TERMS[t]
+        beta = np.array([float((coef.get(f"{t}.{lab}") or {}).get("mean", 0.0))
+                         for lab in term.labels])
+        delta += np.einsum("p,npa->na", beta, term.features(data))
+    c = float((coef.get("fref_offset_nT") or {}).get("mean", 0.0))
+    if not terms and c == 0.0:
+        return None
+    return (delta / g)[:, None, :], np.array([c]), chosen

@@ -328,6 +328,8 @@ class PosteriorResult:
         What the posterior file records about the run.
     diagnostics : dict
     warnings : list of str
+    pointwise : Pointwise or None
+        Per-epoch log likelihoods of the draws (:mod:`bayescal.bayes.pointwise`), when made.
     """
 
     calibration: Calibration
@@ -337,6 +339,7 @@ class PosteriorResult:
     attrs: dict
     diagnostics: dict
     warnings: list = field(default_factory=list)
+    pointwise: object = None
 
 
 def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, robust=True,

@@ -89,8 +89,9 @@ class LoadedResult:
 def draws_from_posterior(posterior, names, path=None):
     """Flatten an ArviZ posterior into :class:`Draws` in the sensor order ``names``.
 
-    Variables missing from the posterior are missing from the result, except
-    ``scale``, ``nonorthogonality_deg`` and ``misalignment_deg``, which are
+    Variables stored once in ``constant_data`` (the same in every draw) are
+    repeated over the draws. Variables missing from both are missing from the
+    result, except ``scale``, ``nonorthogonality_deg`` and ``misalignment_deg``, which are
     derived from ``matrix`` when absent.
 
     Raises
@@ -105,8 +106,11 @@ def draws_from_posterior(posterior, names, path=None):
         raise InputError("the posterior has no 'posterior' group", path) from None
     chains = None
     values = {}
+    const = {}
     for var, dims in VARIABLES.items():
         if var not in post.data_vars:
+            if "constant_data" in posterior.children and var in posterior["constant_data"]:
+                const[var] = posterior["constant_data"][var]   # the same in every draw
             continue
         da = post[var]
         want = ("chain", "draw", *dims)
@@ -123,6 +127,16 @@ def draws_from_posterior(posterior, names, path=None):
         values[var] = a.reshape((-1, *a.shape[2:]))
     if not values:
         raise InputError("the posterior holds none of the calibration's variables", path)
+    n = len(next(iter(values.values())))
+    for var, da in const.items():
+        dims = VARIABLES[var]
+        if set(da.dims) != set(dims):
+            raise InputError(f"constant_data variable {var} has dims {da.dims}, expected {dims}",
+                             path)
+        if "sensor" in dims:
+            da = da.sel(sensor=list(names))
+        a = np.asarray(da.transpose(*dims).values, float)
+        values[var] = np.broadcast_to(a, (n, *a.shape)).copy()
     if "matrix" in values and not all(k in values for k in
                                       ("scale", "nonorthogonality_deg", "misalignment_deg")):
         for k, v in derived_quantities(values["matrix"]).items():

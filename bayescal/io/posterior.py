@@ -1,17 +1,38 @@
 """posterior.nc: all posterior draws as ArviZ data in netCDF; the one home of its schema.
 
 :data:`VARIABLES` lists every posterior variable with its dimensions after
-(chain, draw); :func:`posterior_tree` builds the ArviZ ``DataTree`` the engine's
-draws are stored as, and :mod:`bayescal.io.draws` reads them back by the same table.
+(chain, draw) and :data:`UNITS` its unit (each variable's ``units`` attribute);
+:func:`posterior_tree` builds the ArviZ ``DataTree`` the engine's draws are
+stored as, and :mod:`bayescal.io.draws` reads them back by the same table.
+
+Groups:
+
+- ``posterior``: every variable of :data:`VARIABLES` that varies over the draws;
+- ``constant_data``: those that do not (e.g. ``field_total_nT`` when ``F_ref``
+  fixes the field, the misalignment of a one-sensor array's upper-triangular
+  matrix, tensor quantities of an array without a tensor): one value each,
+  without (chain, draw), so that ``arviz.summary`` shows no NaN R-hat for them;
+  entries fixed by construction inside a varying variable (the zero lower
+  triangle of the reference's matrix) are named in its ``fixed_entries`` attribute;
+- ``sample_stats``: ``lp``;
+- ``log_likelihood``: ``readings (chain, draw, epoch)``, each epoch's log
+  density under each draw (:mod:`bayescal.bayes.pointwise`), so that
+  ``arviz.loo(arviz.from_netcdf("posterior.nc"))`` works; its attributes say
+  what the density is of and whether the epochs are a subset;
+- ``observed_data``: ``readings (epoch, sensor, axis)`` in nT, ``t (epoch)`` in
+  s and, when recorded, ``F_ref (epoch)``; ``epoch`` is the index in the recording.
 """
 
 from __future__ import annotations
 
 import os
 
+import numpy as np
+
 from bayescal.errors import InputError
 
-__all__ = ["COORDS", "VARIABLES", "posterior_tree", "read_posterior", "write_posterior"]
+__all__ = ["COORDS", "UNITS", "VARIABLES", "fold_units", "posterior_tree", "read_posterior",
+           "write_posterior"]
 
 #: Posterior variables and their dimensions after (chain, draw).
 VARIABLES = {
@@ -27,12 +48,39 @@ VARIABLES = {
     "tensor_noise_floor_nT_per_m": (),
 }
 
+#: Unit of each posterior variable (its ``units`` attribute).
+UNITS = {"offset_nT": "nT", "matrix": "1", "noise_nT": "nT", "field_total_nT": "nT",
+         "scale": "1", "nonorthogonality_deg": "degree", "misalignment_deg": "degree",
+         "tmi_rms_nT": "nT", "tensor_rms_nT_per_m": "nT/m", "tensor_noise_floor_nT_per_m": "nT/m"}
+
 #: Coordinates of the fixed dimensions (``sensor`` comes from the array).
 COORDS = {"axis": ["x", "y", "z"], "row": ["x", "y", "z"], "col": ["x", "y", "z"],
           "angle": ["psi", "theta", "phi"]}
 
 
-def posterior_tree(values, chains, names, log_prob, attrs):
+def _constant(a):
+    """True when every draw of ``a`` (C * D, ...) is the same (NaN counted as equal)."""
+    a = np.asarray(a, float)
+    return bool(np.all((a == a[:1]) | (np.isnan(a) & np.isnan(a[:1]))))
+
+
+def _fixed_entries(name, a, names):
+    """Entries of a varying variable that no draw changes, as ``"s1[y,x] s1[z,x]"``."""
+    a = np.asarray(a, float)
+    fixed = np.all(a == a[:1], axis=0) | np.all(np.isnan(a), axis=0)
+    if not fixed.any():
+        return ""
+    dims = VARIABLES[name]
+    labels = [list(names) if d == "sensor" else COORDS[d] for d in dims]
+    out = []
+    for idx in zip(*np.nonzero(fixed), strict=True):
+        parts = [str(labels[k][i]) for k, i in enumerate(idx)]
+        out.append(parts[0] + (f"[{','.join(parts[1:])}]" if len(parts) > 1 else "")
+                   if dims and dims[0] == "sensor" else f"[{','.join(parts)}]")
+    return " ".join(out)
+
+
+def posterior_tree(values, chains, names, log_prob, attrs, pointwise=None, observed=None):
     """The ArviZ ``DataTree`` of a posterior.
 
     Parameters
@@ -47,18 +95,94 @@ def posterior_tree(values, chains, names, log_prob, attrs):
         Log posterior density of each draw (``sample_stats.lp``).
     attrs : dict
         Attributes of the posterior group.
+    pointwise : Pointwise, optional
+        Per-epoch log likelihoods (:class:`bayescal.bayes.pointwise.Pointwise`)
+        of the draws: the ``log_likelihood`` group.
+    observed : dict, optional
+        ``readings`` (n, S, 3) nT, ``t`` (n,) s and optionally ``F_ref`` (n,) nT
+        of the stored epochs: the ``observed_data`` group (with ``pointwise``).
 
     Returns
     -------
     xarray.DataTree
     """
     import arviz as az
+    import xarray as xr
 
-    resh = {k: v.reshape((chains, -1, *v.shape[1:])) for k, v in values.items()}
-    dims = {k: list(VARIABLES[k]) for k in resh}
     coords = {"sensor": list(names), **COORDS}
-    return az.from_dict({"posterior": resh, "sample_stats": {"lp": log_prob}}, dims=dims,
+    varying = {k: v for k, v in values.items() if not _constant(v)}
+    fixed = {k: np.asarray(v, float)[0] for k, v in values.items() if k not in varying}
+    resh = {k: v.reshape((chains, -1, *v.shape[1:])) for k, v in varying.items()}
+    dims = {k: list(VARIABLES[k]) for k in resh}
+    tree = az.from_dict({"posterior": resh, "sample_stats": {"lp": log_prob}}, dims=dims,
                         coords=coords, attrs={"posterior": attrs})
+    post = tree["posterior"]
+    for k in resh:
+        post[k].attrs["units"] = UNITS[k]
+        entries = _fixed_entries(k, varying[k], names)
+        if entries:
+            post[k].attrs["fixed_entries"] = entries
+    if fixed:
+        ds = xr.Dataset({k: (list(VARIABLES[k]), v, {"units": UNITS[k]})
+                         for k, v in fixed.items()},
+                        coords={d: coords[d] for k in fixed for d in VARIABLES[k]})
+        ds.attrs["note"] = ("posterior variables that are the same in every draw (fixed by "
+                            "the model or the data), stored once")
+        tree["constant_data"] = xr.DataTree(ds)
+    if pointwise is not None:
+        ep = np.asarray(pointwise.epochs, int)
+        ll = np.asarray(pointwise.loglik, float).reshape(chains, -1, len(ep))
+        ds = xr.Dataset({"readings": (["chain", "draw", "epoch"], ll.astype(np.float32))},
+                        coords={"chain": post["chain"].values, "draw": post["draw"].values,
+                                "epoch": ep})
+        ds["readings"].attrs["units"] = "log density (natural log)"
+        ds.attrs.update({"datum": pointwise.datum, "datum_dims": int(pointwise.datum_dims),
+                         "epochs_total": int(pointwise.n_epochs), "epochs_stored": len(ep),
+                         "thinned": int(pointwise.thinned),
+                         "note": ("an evenly spaced subset of the epochs (the file's size is "
+                                  "bounded): arviz.loo gives the elpd of these epochs"
+                                  if pointwise.thinned else "every epoch of the recording")})
+        tree["log_likelihood"] = xr.DataTree(ds)
+        if observed is not None:
+            obs = {"readings": (["epoch", "sensor", "axis"], np.asarray(observed["readings"],
+                                                                        float), {"units": "nT"}),
+                   "t": (["epoch"], np.asarray(observed["t"], float), {"units": "s"})}
+            if observed.get("F_ref") is not None:
+                obs["F_ref"] = (["epoch"], np.asarray(observed["F_ref"], float), {"units": "nT"})
+            ods = xr.Dataset(obs, coords={"epoch": ep, "sensor": list(names),
+                                          "axis": COORDS["axis"]})
+            ods.attrs["note"] = "the raw readings of the epochs in the log_likelihood group"
+            tree["observed_data"] = xr.DataTree(ods)
+    return tree
+
+
+def fold_units(tree, g):
+    """The posterior tree of readings ``g`` times smaller (a calibration made on scaled data).
+
+    Scales ``offset_nT`` by ``1/g``, ``matrix`` by ``g``, ``scale`` by ``1/g`` (in
+    ``posterior`` or ``constant_data``), the observed readings by ``1/g`` and
+    adds the Jacobian ``datum_dims log g`` to every pointwise log density. In place.
+    """
+    for group in ("posterior", "constant_data"):
+        if group not in tree.children:
+            continue
+        ds = tree[group]
+        for key, f in (("offset_nT", 1.0 / g), ("matrix", g), ("scale", 1.0 / g)):
+            if key in ds.data_vars:
+                attrs = dict(ds[key].attrs)
+                tree[group][key] = ds[key] * f
+                tree[group][key].attrs.update(attrs)
+    if "log_likelihood" in tree.children:
+        ll = tree["log_likelihood"]
+        k = int(ll.attrs.get("datum_dims", 0))
+        attrs = dict(ll["readings"].attrs)
+        tree["log_likelihood"]["readings"] = (ll["readings"] + np.float32(k * np.log(g))).astype(
+            np.float32)
+        tree["log_likelihood"]["readings"].attrs.update(attrs)
+    if "observed_data" in tree.children:
+        attrs = dict(tree["observed_data"]["readings"].attrs)
+        tree["observed_data"]["readings"] = tree["observed_data"]["readings"] / g
+        tree["observed_data"]["readings"].attrs.update(attrs)
 
 
 def write_posterior(tree, path):

@@ -63,6 +63,9 @@ def _field(cal, recording):
 def residual_series(cal, recording):
     """Total-field residuals per epoch and sensor, raw and calibrated (point estimate).
 
+    The calibrated ones are the chosen model's (its terms applied, one-sensor
+    calibrations: :func:`bayescal.bayes.choose.chosen_correction`).
+
     Returns
     -------
     dict
@@ -71,7 +74,11 @@ def residual_series(cal, recording):
     x = recording.stacked(cal.names)
     F, src = _field(cal, recording)
     raw = np.linalg.norm(x, axis=2) - F[:, None]
-    cal_ = np.linalg.norm(cal.correct(x), axis=2) - F[:, None]
+    from bayescal.bayes.choose import chosen_correction
+
+    corr = chosen_correction(cal.diagnostics or {}, recording, cal.names)  # the chosen model's
+    xm, Fm = (x, F) if corr is None else (x - corr[0], F + corr[1][0])
+    cal_ = np.linalg.norm(cal.correct(xm), axis=2) - Fm[:, None]
     return {"t": np.asarray(recording.t, float), "raw": raw, "calibrated": cal_, "field": src}
 
 

@@ -1,0 +1,78 @@
+"""The residuals reported, checked and held out are the chosen model's, not the base model's."""
+
+import numpy as np
+import pytest
+from bayes.test_selection import one_sensor
+
+from bayescal.bayes.choose import chosen_correction
+from bayescal.io.arrayfile import read_array
+from bayescal.io.recording import Recording
+from bayescal.pipeline import calibrate
+
+ONE = """name = "one"
+reference = "s1"
+sensor_type = "fluxgate"
+
+[field]
+total_nT = 50000.0
+sd_nT = 20.0
+
+[[sensors]]
+name = "s1"
+position_m = [0.0, 0.0, 0.0]
+"""
+NOISE = 2.0
+
+
+@pytest.fixture(scope="module")
+def nonlinear(tmp_path_factory):
+    """A fluxgate with an unmodelled 50 nT axis nonlinearity, noise 2 nT, calibrated."""
+    path = tmp_path_factory.mktemp("one") / "one.toml"
+    path.write_text(ONE)
+    arr = read_array(path)
+    data, _, _ = one_sensor(n=800, noise=NOISE, nonlin=50.0, seed=3)
+    rec = Recording(t=data.t, fields={"s1": data.x})
+    return arr, rec, calibrate(rec, arr, seed=0).calibration
+
+
+def test_in_sample_residual_is_the_chosen_models(nonlinear):
+    arr, rec, cal = nonlinear
+    assert "nonlinearity" in cal.diagnostics["chosen_model"]
+    assert cal.residuals["model"] == cal.diagnostics["chosen_model"]
+    chosen = cal.residuals["tmi_rms_nT"]["calibrated"]["s1"]
+    assert chosen < 1.2 * NOISE, chosen                   # at the noise level
+    # the seed paper's model (least squares) leaves the nonlinearity in the residual
+    ls = calibrate(rec, arr, method="ls", holdout=False).calibration
+    base = ls.residuals["tmi_rms_nT"]["calibrated"]["s1"]
+    assert base > 3 * NOISE, base
+    # and the chosen calibration without its terms is no better
+    x = rec.stacked(["s1"])
+    bare = np.sqrt(np.mean((np.linalg.norm(cal.correct(x), axis=2)
+                            - cal.field_total["mean"]) ** 2))
+    assert bare > 3 * NOISE, bare
+
+
+def test_checks_and_holdout_use_the_chosen_model(nonlinear):
+    _, _, cal = nonlinear
+    mc = cal.diagnostics["model_checks"]
+    assert mc["model"] == cal.diagnostics["chosen_model"]
+    assert mc["sensors"]["s1"]["residual_rms_nT"] < 1.2 * NOISE
+    assert not mc["misfit"], mc["sensors"]["s1"]["direction"]["p_value"]
+    h = cal.diagnostics["holdout"]
+    assert "nonlinearity" in h["model"]
+    s = h["sensors"]["s1"]
+    assert s["held_out_rms_nT"] < 1.3 * NOISE and 0.8 <= s["band_coverage"] <= 0.97, s
+
+
+def test_correction_is_rebuilt_from_the_json_alone(nonlinear, tmp_path):
+    """The report regenerated from calibration.json sees the same residuals."""
+    from bayescal.io.calibfile import read_calibration, write_calibration
+    from bayescal.report.data import residual_series
+
+    _, rec, cal = nonlinear
+    write_calibration(cal, tmp_path / "calibration.json")
+    back = read_calibration(tmp_path / "calibration.json")
+    assert chosen_correction(back.diagnostics, rec, back.names) is not None
+    r = residual_series(back, rec)["calibrated"][:, 0]
+    assert np.sqrt(np.mean(r**2)) == pytest.approx(cal.residuals["tmi_rms_nT"]["calibrated"]["s1"],
+                                                  rel=1e-6)
