@@ -24,8 +24,8 @@ from bayescal.calib.twostage import calibrate_ls, coverage_warnings, residuals
 from bayescal.errors import InputError
 from bayescal.io.runid import new_run_id
 
-__all__ = ["CalibrationRun", "calibrate", "field_for", "input_checks", "misfit_warnings",
-           "model_readings", "single_thread_blas", "static_noise"]
+__all__ = ["CalibrationRun", "calibrate", "field_for", "input_checks", "misfit_sensors",
+           "misfit_warnings", "model_readings", "single_thread_blas", "static_noise"]
 
 MISFIT_RATIO = 1.5   # posterior noise above this many times the static noise is a misfit
 
@@ -225,6 +225,8 @@ def calibrate(recording, array, method="bayes", seed=0, progress=False, static=N
         cal, posterior = _calibrate(rec_in, array, method, seed, progress, models,
                                     **bayes_options)
         after_calibration(cal, posterior, recording, array, units, holdout=holdout, seed=seed)
+        if method == "bayes" and models == "auto" and len(array.names) > 2:
+            _selection_on_misfit(rec_in, array, cal, seed)
         cal.extra["run_id"] = run_id
         if posterior is not None:
             posterior["posterior"].attrs["run_id"] = run_id
@@ -284,6 +286,7 @@ def _richer_models(recording, array, F, fsrc, ls, seed, diag, warns):
     choice = choose_models(recording, array, _posterior_priors(array, diag), F, fsrc == "F_ref",
                            ls.offsets, ls.uppers, ls.noise, seed=seed)
     diag["model_selection"] = choice.diagnostics
+    diag["model_selection_scope"] = "every sensor"
     warns += choice.warnings
 
 def model_readings(diag, recording, names, x, F, factor=None):
@@ -319,6 +322,53 @@ def _array_pointwise(x, F, values, fsrc):
                      "model (bayescal.bayes.exact), the robust weights not applied", 3 * S)
 
 
+def misfit_sensors(checks):
+    """Sensors whose model checks find structure beyond noise (direction, drift, temperature)."""
+    out = []
+    for s, c in ((checks or {}).get("sensors") or {}).items():
+        if (c["direction"].get("verdict") == "structured"
+                or c["time"].get("drift_verdict") == "drift"
+                or (c.get("temperature") or {}).get("verdict") == "depends"):
+            out.append(s)
+    return out
+
+
+def _selection_on_misfit(recording, array, cal, seed):
+    """``--models auto`` on arrays of three or more sensors: choose the models of misfit sensors.
+
+    Model selection costs ~10-60 s per sensor, so on larger arrays it runs on
+    the sensors whose posterior predictive checks found a misfit only; the
+    comparison goes to ``diagnostics["model_selection"]`` and a warning names
+    each sensor and the terms its data ask for (the array posterior keeps the
+    seed paper's model). ``diagnostics["model_selection_scope"]`` says which ran.
+    """
+    import time
+
+    bad = misfit_sensors(cal.diagnostics.get("model_checks"))
+    if not bad:
+        cal.diagnostics["model_selection_scope"] = (
+            "auto: not run (no sensor's model checks found a misfit; --models select runs it "
+            "on every sensor)")
+        return
+    t0 = time.perf_counter()
+    names = array.names
+    x = recording.stacked(names)
+    F, fsrc = field_for(recording, array)
+    ls = calibrate_ls(x, F, array.ref_index, names)
+    from bayescal.bayes.choose import choose_models
+
+    choice = choose_models(recording, array, _posterior_priors(array, cal.diagnostics), F,
+                           fsrc == "F_ref", ls.offsets, ls.uppers, ls.noise, seed=seed,
+                           sensors=bad)
+    cal.diagnostics["model_selection"] = choice.diagnostics
+    cal.diagnostics["model_selection_scope"] = (
+        f"auto: the sensors whose model checks found a misfit ({', '.join(bad)})")
+    cal.warnings = list(cal.warnings) + choice.warnings
+    if "seconds" in cal.diagnostics:
+        cal.diagnostics["seconds"] = round(cal.diagnostics["seconds"]
+                                           + time.perf_counter() - t0, 3)
+
+
 def _calibrate(recording, array, method="bayes", seed=0, progress=False, models="auto",
                **bayes_options):
     """Calibrate an array from a recording.
@@ -334,8 +384,11 @@ def _calibrate(recording, array, method="bayes", seed=0, progress=False, models=
         Show a progress bar while sampling.
     models : {"auto", "select", "base"}
         Choose each sensor's model by PSIS-LOO (:mod:`bayescal.bayes.choose`):
-        ``auto`` for arrays of one or two sensors, ``select`` always, ``base``
-        never (the seed paper's model only).
+        ``auto`` for every sensor of arrays of one or two sensors and, on larger
+        arrays, for the sensors whose model checks find a misfit
+        (:func:`calibrate`); ``select`` for every sensor; ``base`` never (the
+        seed paper's model only). Only for one sensor does the chosen model
+        become the calibration; an array's posterior is the seed paper's model.
     **bayes_options
         Passed to :func:`bayescal.bayes.sample_posterior`.
 

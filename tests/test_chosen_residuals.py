@@ -8,6 +8,7 @@ from bayescal.bayes.choose import chosen_correction
 from bayescal.io.arrayfile import read_array
 from bayescal.io.recording import Recording
 from bayescal.pipeline import calibrate
+from bayescal.simulate import simulate
 
 ONE = """name = "one"
 reference = "s1"
@@ -76,3 +77,32 @@ def test_correction_is_rebuilt_from_the_json_alone(nonlinear, tmp_path):
     r = residual_series(back, rec)["calibrated"][:, 0]
     assert np.sqrt(np.mean(r**2)) == pytest.approx(cal.residuals["tmi_rms_nT"]["calibrated"]["s1"],
                                                   rel=1e-6)
+
+
+def test_report_shows_the_model_comparison(nonlinear, tmp_path):
+    import pypdf
+
+    from bayescal.report.calibration import write_report
+
+    arr, rec, cal = nonlinear
+    path = write_report(tmp_path / "r.pdf", cal, None, rec, arr)
+    text = " ".join(pg.extract_text() for pg in pypdf.PdfReader(path).pages)
+    assert "Model comparison (PSIS-LOO)" in text
+    assert "axis nonlinearity (nonlinearity)" in text
+    assert "arviz.loo" in text
+
+
+def test_array_misfit_sensor_gets_its_model_chosen(cross_array):
+    """--models auto on a 4-sensor array: selection on the sensor the checks flag, named."""
+    sim = simulate(cross_array, n=600, seed=1)
+    x = sim.recording.fields["s3"]
+    c, h = 0.5 * (x.max(0) + x.min(0)), 0.5 * (x.max(0) - x.min(0))
+    z = (x - c) / h
+    sim.recording.fields["s3"] = x + 50.0 * (z**2 - np.mean(z**2, axis=0))
+    cal = calibrate(sim.recording, cross_array, seed=0, holdout=False).calibration
+    ms = cal.diagnostics["model_selection"]
+    assert list(ms) == ["s3"], cal.diagnostics.get("model_selection_scope")
+    assert "nonlinearity" in ms["s3"]["chosen"]
+    assert any(r["model"] == "base" for r in ms["s3"]["table"])
+    assert any(w.startswith("misfit: sensor s3: the data ask for axis nonlinearity")
+               for w in cal.warnings), cal.warnings

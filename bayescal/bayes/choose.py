@@ -19,7 +19,8 @@ from bayescal.bayes.selection import select_model
 from bayescal.bayes.terms import SensorData, applicable_terms
 from bayescal.calib.result import derived_quantities
 
-__all__ = ["ModelChoice", "choose_models", "one_sensor_posterior", "sensor_data"]
+__all__ = ["FEATURE_WORDS", "ModelChoice", "choose_models", "chosen_correction", "needs",
+           "one_sensor_posterior", "sensor_data"]
 
 #: Below this many epochs a sensor keeps the seed paper's model (LOO has little to go on).
 MIN_EPOCHS = 200
@@ -70,7 +71,7 @@ def _coefficients(sel):
 
 
 def choose_models(recording, array, priors, F, f_known, seed_offsets, seed_uppers, seed_noise,
-                  seed=0, max_terms=3):
+                  seed=0, max_terms=3, sensors=None):
     """Choose each sensor's model by PSIS-LOO.
 
     Parameters
@@ -87,6 +88,8 @@ def choose_models(recording, array, priors, F, f_known, seed_offsets, seed_upper
         The least-squares seed per sensor, (S, 3), (S, 3, 3), (S,).
     seed : int
     max_terms : int
+    sensors : list of str, optional
+        Only these sensors (default: every one).
 
     Returns
     -------
@@ -96,6 +99,8 @@ def choose_models(recording, array, priors, F, f_known, seed_offsets, seed_upper
     fprior = (array.field.total(), array.field.sd_nT)
     per, diag, warns = {}, {}, []
     for i, s in enumerate(names):
+        if sensors is not None and s not in sensors:
+            continue
         data = sensor_data(recording, names, i, F, f_known, fprior[1])
         if data.n < MIN_EPOCHS:
             diag[s] = {"chosen": "base", "reason": f"{data.n} epochs (< {MIN_EPOCHS})"}
@@ -113,15 +118,30 @@ def choose_models(recording, array, priors, F, f_known, seed_offsets, seed_upper
                    "loo_epochs": sel.epochs_used, "path": post.path,
                    "khat": round(post.khat, 3), "converged": post.converged,
                    "coefficients": _coefficients(sel), "seconds": round(sel.seconds, 2)}
+        diag[s]["needs"] = needs(sel.chosen)
         if sel.chosen.name != "base":
             base = next(r for r in sel.table if r["model"] == "base")
             warns.append(
-                f"misfit: sensor {s}: the data prefer the model '{sel.chosen.name}' to the seed "
-                f"paper's (elpd +{-base['delta']:.0f} +- {base['delta_se']:.0f} by PSIS-LOO); "
+                f"misfit: sensor {s}: the data ask for {', '.join(diag[s]['needs'])} beyond the "
+                f"seed paper's model (the model '{sel.chosen.name}': elpd "
+                f"+{-base['delta']:.0f} +- {base['delta_se']:.0f} by PSIS-LOO); "
                 + ("the calibration reported is that model's" if len(names) == 1 else
                    "the array calibration keeps the seed paper's model: treat its intervals "
                    "as a lower bound"))
     return ModelChoice(per, diag, warns)
+
+
+#: What each feature of a chosen model means, in words (warnings and the report).
+FEATURE_WORDS = {"axis-noise": "a noise level per axis", "ar1": "correlated residuals (AR(1))",
+                 "fref-offset": "an offset between F_ref and the field at the sensor",
+                 "drift": "offset drift in time", "nonlinearity": "axis nonlinearity",
+                 "temperature": "temperature coefficients", "eddy": "eddy-current terms"}
+
+
+def needs(spec):
+    """The features of a chosen :class:`ModelSpec` beyond the seed paper's model, in words."""
+    parts = [] if spec.name == "base" else spec.name.split("+")
+    return [f"{FEATURE_WORDS.get(p, p)} ({p})" for p in parts]
 
 
 def one_sensor_posterior(recording, array, x, F, f_source, ls, seed=0, max_seconds=300.0):

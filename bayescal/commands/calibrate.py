@@ -58,8 +58,9 @@ def add_arguments(p):
     p.add_argument("--models", choices=("auto", "select", "base"), default="auto",
                    help="choose each sensor's model by PSIS-LOO among richer ones (per-axis "
                         "noise, AR(1) residuals, F_ref offset, offset drift, axis nonlinearity, "
-                        "temperature, eddy currents): auto = for arrays of 1 or 2 sensors, "
-                        "select = always, base = never (default: auto)")
+                        "temperature, eddy currents): auto = every sensor of arrays of 1 or 2 "
+                        "sensors, and on larger arrays the sensors whose model checks find a "
+                        "misfit; select = every sensor; base = never (default: auto)")
     p.add_argument("--static", metavar="STATIC.csv",
                    help="a recording of the same sensors at rest: their noise measured "
                         "independently of the fit (detrended, per axis), compared with the "

@@ -1,11 +1,13 @@
 """The report's model-checking page: posterior predictive checks, held-out validation, units.
 
-Reads ``diagnostics["model_checks"]``, ``["holdout"]`` and ``["units"]`` of a
-calibration (:mod:`bayescal.validation`) and lays them out on one page (more
-when there are many sensors): a table of every check with its statistic,
-p-value and verdict, a map on the sphere of the mean residual per direction
-cell against what the noise gives, and the held-out residual and predictive
-band coverage beside the in-sample residual.
+Reads ``diagnostics["model_checks"]``, ``["holdout"]``, ``["units"]``,
+``["model_selection"]`` and ``["loo"]`` of a calibration
+(:mod:`bayescal.validation`, :mod:`bayescal.pipeline`) and lays them out on one
+page (more when there are many sensors): a table of every check with its
+statistic, p-value and verdict, a map on the sphere of the mean residual per
+direction cell against what the noise gives, the held-out residual and
+predictive band coverage beside the in-sample residual, and the model
+comparison by PSIS-LOO.
 """
 
 from __future__ import annotations
@@ -109,7 +111,57 @@ def model_check_page(doc, cal):
            "over direction: nonlinearity, soft iron the model lacks, or a field that is not "
            "uniform.", size=7.5)
     p = _holdout_block(doc, doc.ensure(p, 1.6, "Model checks"), d.get("holdout"), mc)
+    p = _selection_block(doc, doc.ensure(p, 1.6, "Model checks"), d)
     doc.add(p)
+
+
+def _selection_block(doc, p, d, per_sensor=5):
+    """The model comparison by PSIS-LOO (``diagnostics["model_selection"]``) and ``loo``."""
+    sel = {s: v for s, v in (d.get("model_selection") or {}).items() if isinstance(v, dict)}
+    loo = d.get("loo") or {}
+    scope = d.get("model_selection_scope")
+    if not sel and not loo.get("elpd"):
+        return p
+    p.space(0.08)
+    p.heading("Model comparison (PSIS-LOO)", size=11)
+    if sel:
+        one = len(sel) == 1 and d.get("chosen_model")
+        p.text("Each sensor's model chosen by greedy forward selection on the expected log "
+               "predictive density (PSIS-LOO): a feature (per-axis noise, AR(1) residuals, F_ref "
+               "offset, drift, nonlinearity, temperature, eddy currents) is added while it gains "
+               "more than max(4, 2 se). Δ is against the chosen model."
+               + (f" Scope: {scope}." if scope else "")
+               + (" The chosen model is the calibration reported." if one else
+                  " The array posterior keeps the seed paper's model (base): where a sensor "
+                  "needs more, its intervals are a lower bound."), size=8)
+        rows = []
+        for s, v in sel.items():
+            if "table" not in v:
+                rows.append([s, "base", DASH, DASH, DASH, DASH, v.get("reason", "")])
+                continue
+            for k, r in enumerate(v["table"][:per_sensor]):
+                rows.append([s if k == 0 else "", r["model"], _f(r["elpd"], "{:.1f}"),
+                             _f(r["se"], "{:.1f}"),
+                             f"{_f(r['delta'], '{:+.1f}')} ± {_f(r['delta_se'], '{:.1f}')}",
+                             _f(r.get("khat"), "{:.2f}"),
+                             "chosen" if r.get("chosen") else
+                             ("unreliable" if r.get("unreliable") else "")])
+        p = doc.table(p, "Model checks", ["sensor", "model", "elpd", "se", "Δ elpd ± se",
+                                          "k-hat", ""], rows,
+                      [0.08, 0.3, 0.13, 0.09, 0.18, 0.08, 0.14], align="llrrrrl", size=7.5)
+        needs = [f"{s}: {', '.join(v['needs'])}" for s, v in sel.items() if v.get("needs")]
+        p.text("The data ask for: " + ("; ".join(needs) if needs else
+                                       "nothing beyond the seed paper's model") + ".",
+               size=8.5, weight="bold")
+    if loo.get("elpd") is not None:
+        thin = (f" ({loo['epochs_stored']} of {loo['epochs']} epochs, evenly spaced: the file's "
+                "size is bounded)" if loo["epochs_stored"] < loo["epochs"] else "")
+        p.text(f"posterior.nc holds each epoch's log likelihood under every draw "
+               f"(log_likelihood, observed_data{thin}): arviz.loo(arviz.from_netcdf("
+               f"'posterior.nc')) gives elpd {loo['elpd']:.1f} ± {loo['se']:.1f}, p_loo "
+               f"{loo['p_loo']:.1f}; {100 * loo['khat_above_0.7']:.1f} % of epochs with Pareto "
+               "k above 0.7.", size=7.5)
+    return p
 
 
 def _holdout_block(doc, p, h, mc=None):
@@ -122,7 +174,8 @@ def _holdout_block(doc, p, h, mc=None):
         return p
     lv = 100 * h["level"]
     p.text(f"The recording cut into {h['blocks']} consecutive blocks: the least-squares "
-           f"calibration of the even blocks ({h['train_epochs']} epochs) predicts the odd ones "
+           + (f"calibration (model {h['model']}) " if h.get("model") else "calibration ")
+           + f"of the even blocks ({h['train_epochs']} epochs) predicts the odd ones "
            f"({h['test_epochs']}). The {lv:.0f} % predictive band of |B| combines the training "
            f"residual's sd with the calibration's uncertainty ({h['uncertainty']}); "
            f"{lv - 5:.0f}-{lv + 5:.0f} % of held-out epochs inside it is honest. 'calibration': "
