@@ -219,14 +219,17 @@ def calibrate(recording, array, method="bayes", seed=0, progress=False, static=N
     """
     from bayescal.validation import after_calibration, before_calibration
 
+    if models not in ("auto", "select", "base"):
+        raise InputError(f"unknown --models {models!r} (auto, select or base)")
     run_id = new_run_id()
     with single_thread_blas():
         units, rec_in = before_calibration(recording, array)
         cal, posterior = _calibrate(rec_in, array, method, seed, progress, models,
                                     **bayes_options)
         after_calibration(cal, posterior, recording, array, units, holdout=holdout, seed=seed)
-        if method == "bayes" and models == "auto" and len(array.names) > 2:
-            _selection_on_misfit(rec_in, array, cal, seed)
+        if method == "bayes" and len(array.names) > 1:
+            cal, posterior = _array_models(rec_in, recording, array, units, cal, posterior,
+                                           models, seed, progress, holdout, bayes_options)
         cal.extra["run_id"] = run_id
         if posterior is not None:
             posterior["posterior"].attrs["run_id"] = run_id
@@ -270,25 +273,6 @@ def _identifiability(x, F, cal, array, diag, fsrc, values):
         return {"error": f"{type(exc).__name__}: {exc}"}
 
 
-def _select_models(models, n_sensors, n_epochs):
-    """Whether to choose the sensors' models by PSIS-LOO (``models``: auto, select or base)."""
-    if models not in ("auto", "select", "base"):
-        raise InputError(f"unknown --models {models!r} (auto, select or base)")
-    if models == "auto":
-        return n_sensors <= 2   # one sensor: the chosen model is the calibration itself
-    return models == "select"
-
-
-def _richer_models(recording, array, F, fsrc, ls, seed, diag, warns):
-    """Choose each sensor's model by PSIS-LOO; the comparison goes into the diagnostics."""
-    from bayescal.bayes.choose import choose_models
-
-    choice = choose_models(recording, array, _posterior_priors(array, diag), F, fsrc == "F_ref",
-                           ls.offsets, ls.uppers, ls.noise, seed=seed)
-    diag["model_selection"] = choice.diagnostics
-    diag["model_selection_scope"] = "every sensor"
-    warns += choice.warnings
-
 def model_readings(diag, recording, names, x, F, factor=None):
     """Readings and field as the chosen model sees them: ``(x - delta, F + c, model name)``.
 
@@ -302,6 +286,8 @@ def model_readings(diag, recording, names, x, F, factor=None):
 
     corr = chosen_correction(diag, recording, names, factor=factor)
     model = str(diag.get("chosen_model") or "base") if len(names) == 1 else "base"
+    if corr is not None and len(names) > 1:   # the readings calibrated were corrected already
+        return x, F, corr[2]
     if corr is None:
         return x, F, model
     delta, c, model = corr
@@ -333,40 +319,92 @@ def misfit_sensors(checks):
     return out
 
 
-def _selection_on_misfit(recording, array, cal, seed):
-    """``--models auto`` on arrays of three or more sensors: choose the models of misfit sensors.
+_KEEPS = ("the array calibration keeps the seed paper's model: treat its intervals as a lower "
+          "bound")
+_PLUGIN = ("the array posterior was sampled with these terms subtracted from its readings at "
+           "their one-sensor posterior means (plug-in: their own uncertainty is not in the "
+           "intervals)")
 
-    Model selection costs ~10-60 s per sensor, so on larger arrays it runs on
-    the sensors whose posterior predictive checks found a misfit only; the
-    comparison goes to ``diagnostics["model_selection"]`` and a warning names
-    each sensor and the terms its data ask for (the array posterior keeps the
-    seed paper's model). ``diagnostics["model_selection_scope"]`` says which ran.
-    """
-    import time
 
+def _selection_scope(models, cal):
+    """The sensors of an array whose models are chosen, and the scope in words."""
+    names = list(cal.names)
+    if models == "base":
+        return [], None
+    if models == "select" or len(names) <= 2:
+        return names, "every sensor"
     bad = misfit_sensors(cal.diagnostics.get("model_checks"))
     if not bad:
-        cal.diagnostics["model_selection_scope"] = (
-            "auto: not run (no sensor's model checks found a misfit; --models select runs it "
-            "on every sensor)")
-        return
+        return [], ("auto: not run (no sensor's model checks found a misfit; --models select "
+                    "runs it on every sensor)")
+    return bad, f"auto: the sensors whose model checks found a misfit ({', '.join(bad)})"
+
+
+def _array_models(rec_in, recording, array, units, cal, posterior, models, seed, progress,
+                  holdout, bayes_options):
+    """Arrays of two or more sensors: the sensors' models; the array posterior with their terms.
+
+    Each sensor in scope (:func:`_selection_scope`: every one for ``select`` and
+    for arrays of two, the misfit ones for ``auto`` on larger arrays; model
+    selection costs ~10-60 s per sensor) gets its model chosen by PSIS-LOO
+    (``diagnostics["model_selection"]``, a warning naming the sensor and the
+    terms). When some need correction terms (drift, nonlinearity, temperature,
+    eddy currents), the array posterior is sampled again on the readings less
+    those terms at their one-sensor posterior means (plug-in, not a joint
+    posterior of the terms: ``diagnostics["array_terms"]``) and checked again;
+    noise features (per-axis noise, AR(1)) are reported only: the array model
+    has neither.
+
+    Returns
+    -------
+    (Calibration, posterior)
+    """
+    import time
+    from dataclasses import replace
+
+    from bayescal.bayes.choose import choose_models, chosen_correction, term_names
+    from bayescal.validation import after_calibration
+
+    sensors, scope = _selection_scope(models, cal)
+    if scope:
+        cal.diagnostics["model_selection_scope"] = scope
+    if not sensors:
+        return cal, posterior
     t0 = time.perf_counter()
     names = array.names
-    x = recording.stacked(names)
-    F, fsrc = field_for(recording, array)
+    x = rec_in.stacked(names)
+    F, fsrc = field_for(rec_in, array)
     ls = calibrate_ls(x, F, array.ref_index, names)
-    from bayescal.bayes.choose import choose_models
-
-    choice = choose_models(recording, array, _posterior_priors(array, cal.diagnostics), F,
+    choice = choose_models(rec_in, array, _posterior_priors(array, cal.diagnostics), F,
                            fsrc == "F_ref", ls.offsets, ls.uppers, ls.noise, seed=seed,
-                           sensors=bad)
-    cal.diagnostics["model_selection"] = choice.diagnostics
-    cal.diagnostics["model_selection_scope"] = (
-        f"auto: the sensors whose model checks found a misfit ({', '.join(bad)})")
-    cal.warnings = list(cal.warnings) + choice.warnings
+                           sensors=sensors)
+    terms = {s: v["chosen"] for s, v in choice.diagnostics.items()
+             if term_names(v.get("chosen", ""))}
+    warns = list(choice.warnings)
+    extra = {"model_selection": choice.diagnostics, "model_selection_scope": scope}
+    if terms:
+        delta = chosen_correction({**extra, "array_terms": terms}, rec_in, names, factor=1.0)[0]
+        fields = dict(rec_in.fields)
+        for i, s in enumerate(names):
+            fields[s] = np.asarray(fields[s], float) - delta[:, i]
+        cal, posterior = _calibrate(replace(rec_in, fields=fields), array, "bayes", seed,
+                                    progress, "base", **bayes_options)
+        cal.diagnostics.update(extra, array_terms=terms)
+        after_calibration(cal, posterior, recording, array, units, holdout=holdout, seed=seed)
+        cal.residuals["model"] = chosen_correction(cal.diagnostics, rec_in, names, 1.0)[2]
+        if posterior is not None and "observed_data" in posterior.children:
+            posterior["observed_data"].attrs["note"] = (
+                "the readings less the chosen terms of diagnostics.array_terms (at their "
+                "posterior means), as the array posterior saw them")
+        warns = [w.replace(_KEEPS, _PLUGIN) if any(w.startswith(f"misfit: sensor {s}:")
+                                                   for s in terms) else w for w in warns]
+    else:
+        cal.diagnostics.update(extra)
+    cal.warnings = list(cal.warnings) + warns
     if "seconds" in cal.diagnostics:
         cal.diagnostics["seconds"] = round(cal.diagnostics["seconds"]
                                            + time.perf_counter() - t0, 3)
+    return cal, posterior
 
 
 def _calibrate(recording, array, method="bayes", seed=0, progress=False, models="auto",
@@ -432,8 +470,6 @@ def _calibrate(recording, array, method="bayes", seed=0, progress=False, models=
         cal, diag = post.calibration, post.diagnostics
         values, chains, log_prob, attrs = post.values, post.chains, post.log_prob, post.attrs
         warns += post.warnings
-        if not one and _select_models(models, len(names), recording.n):
-            _richer_models(recording, array, F, fsrc, ls, seed, diag, warns)
         pw = post.pointwise if post.pointwise is not None else _array_pointwise(
             x, F, values, fsrc)
         diag["loo"] = pointwise_loo(pw)

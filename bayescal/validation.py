@@ -203,7 +203,8 @@ def _after(cal, posterior, recording, array, units, holdout, seed):
                           cal.noise, names, temperature=temp)
     if tname:
         checks["temperature_column"] = tname
-    checks["model"] = (str(cal.diagnostics.get("chosen_model") or "base") if len(names) == 1
+    checks["model"] = (model if corr is not None else
+                       str(cal.diagnostics.get("chosen_model") or "base") if len(names) == 1
                        else "base")
     cal.diagnostics["model_checks"] = checks
     keep, spike_line = _spike_words(cal, checks)

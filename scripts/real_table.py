@@ -3,9 +3,11 @@
 Converts each recording of ``../shared/data/real`` with its preset, calibrates
 it with the default (Bayesian) method, the HMC5883L runs with ``--static`` (the
 10-minute run at rest), and prints one markdown row per recording: exit
-status, warnings by category, in-sample and held-out residual, the share of
-held-out epochs inside the 90 % predictive band, the noise (model, and at rest
-where measured) and the offsets with their 90 % intervals.
+status, the chosen model, warnings by category, in-sample (the chosen model's)
+and held-out residual, the share of held-out epochs inside the 90 % predictive
+band, the noise (model, and at rest where measured), ``arviz.loo`` run on the
+written ``posterior.nc`` beside bayescal's own PSIS-LOO (``diagnostics.loo``)
+and the offsets with their 90 % intervals.
 
     .venv/bin/python scripts/real_table.py [-o OUTDIR] [--data ../shared/data/real]
                                            [--max-seconds 300] [--extra-args ...]
@@ -40,10 +42,36 @@ def run(cmd, log):
         return subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT).returncode
 
 
+def _loo(folder, dg):
+    """arviz.loo on the written posterior.nc beside bayescal's own number, as one cell."""
+    import warnings
+
+    import arviz as az
+    import numpy as np
+
+    path = folder / "posterior.nc"
+    if not path.exists():
+        return "no posterior.nc"
+    tree = az.from_netcdf(path)
+    if "log_likelihood" not in tree.children:
+        return "no log_likelihood group"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ref = az.loo(tree)
+    post = tree["posterior"]
+    const = [k for k in post.data_vars
+             if np.all(post[k].values.reshape(-1, *post[k].shape[2:]) == post[k].values[0, 0])]
+    ours = dg.get("loo") or {}
+    return (f"{float(ref.elpd):.1f} +- {float(ref.se):.1f} / {ours.get('elpd', float('nan')):.1f}"
+            f" ({ours.get('epochs_stored')} of {ours.get('epochs')}; "
+            f"{', '.join(const) if const else 'none'})")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("-o", "--output", default="/tmp/bayescal-real")
-    ap.add_argument("--data", default=str(ROOT.parent / "shared" / "data" / "real"))
+    ap.add_argument("--data", default=os.environ.get("BAYESCAL_REAL_DATA")
+                    or str(ROOT.parent / "shared" / "data" / "real"))
     ap.add_argument("--bayescal", default=str(ROOT / ".venv" / "bin" / "bayescal"))
     ap.add_argument("--max-seconds", default="300")
     args = ap.parse_args()
@@ -86,17 +114,23 @@ def main():
                        zip(s["offset_nT"]["mean"], s["offset_nT"]["hdi90"] or [[None] * 2] * 3,
                            strict=True)) if s["offset_nT"]["hdi90"] else ""
         lag = mc.get("time", {}).get("lag1")
+        res = doc.get("residuals", {})
+        rin = res.get("tmi_rms_nT", {}).get("calibrated", {}).get("s1", float("nan"))
+        model = (f"{dg.get('chosen_model', 'base')} ({dg.get('posterior_path')}, "
+                 f"{dg.get('psis_khat')})")
         rows.append(
-            f"| {name} | {rc} ({secs:.0f} s) | "
+            f"| {name} | {rc} ({secs:.0f} s) | {model} | "
             + ", ".join(f"{k} {v}" for k, v in cats.items())
-            + f" | {mc.get('residual_rms_nT', float('nan')):.3g} | "
-            f"{h.get('held_out_rms_nT', float('nan')):.3g} | "
-            f"{100 * h.get('band_coverage', float('nan')):.1f} % | {noise:.3g}"
-            + (f" / {st:.3g}" if st else "") + f" | {lag:.2f} | {off} |")
+            + f" | {rin:.4g} ({res.get('model', '?')}) | "
+            f"{h.get('held_out_rms_nT', float('nan')):.4g} | "
+            f"{100 * h.get('band_coverage', float('nan')):.1f} % | {noise:.4g}"
+            + (f" / {st:.4g}" if st else "") + f" | {lag:.2f} | {_loo(d / 'out', dg)} | {off} |")
         print(rows[-1], file=sys.stderr)
-    print("| recording | exit | warnings | in-sample rms (nT) | held-out rms (nT) | "
-          "inside 90 % band | noise model / at rest (nT) | lag-1 | offsets x y z [90 % HDI] (nT) |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| recording | exit | chosen model (path, k-hat) | warnings | in-sample rms (nT) "
+          "(model) | held-out rms (nT) | inside 90 % band | noise model / at rest (nT) | lag-1 | "
+          "az.loo on posterior.nc / bayescal's (epochs; constant variables) | "
+          "offsets x y z [90 % HDI] (nT) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     print("\n".join(rows))
     print(f"\noutputs in {out}", file=sys.stderr)
     return 0

@@ -92,17 +92,28 @@ def test_report_shows_the_model_comparison(nonlinear, tmp_path):
     assert "arviz.loo" in text
 
 
-def test_array_misfit_sensor_gets_its_model_chosen(cross_array):
-    """--models auto on a 4-sensor array: selection on the sensor the checks flag, named."""
+def test_array_misfit_sensor_gets_its_model_and_terms(cross_array):
+    """--models auto on a 4-sensor array: selection on the sensor the checks flag, named, and
+    the array posterior sampled again with its chosen terms subtracted (plug-in)."""
     sim = simulate(cross_array, n=600, seed=1)
     x = sim.recording.fields["s3"]
     c, h = 0.5 * (x.max(0) + x.min(0)), 0.5 * (x.max(0) - x.min(0))
     z = (x - c) / h
     sim.recording.fields["s3"] = x + 50.0 * (z**2 - np.mean(z**2, axis=0))
     cal = calibrate(sim.recording, cross_array, seed=0, holdout=False).calibration
-    ms = cal.diagnostics["model_selection"]
-    assert list(ms) == ["s3"], cal.diagnostics.get("model_selection_scope")
+    dg = cal.diagnostics
+    ms = dg["model_selection"]
+    assert list(ms) == ["s3"], dg.get("model_selection_scope")
     assert "nonlinearity" in ms["s3"]["chosen"]
     assert any(r["model"] == "base" for r in ms["s3"]["table"])
     assert any(w.startswith("misfit: sensor s3: the data ask for axis nonlinearity")
-               for w in cal.warnings), cal.warnings
+               and "plug-in" in w for w in cal.warnings), cal.warnings
+    # the array posterior with the term: s3 at the noise level (1 nT), checked clean, truth held
+    assert dg["array_terms"] == {"s3": ms["s3"]["chosen"]}
+    assert cal.residuals["tmi_rms_nT"]["calibrated"]["s3"] < 1.3, cal.residuals
+    assert "s3: nonlinearity" in cal.residuals["model"]
+    assert not dg["model_checks"]["misfit"] and "plug-in" in dg["model_checks"]["model"]
+    assert cal.noise[2] < 1.3
+    q = cal.sensors["s3"]["offset_nT"]
+    zo = (np.asarray(q["mean"]) - sim.truth.offsets[2]) / np.asarray(q["sd"])
+    assert np.all(np.abs(zo) < 4.0), zo

@@ -261,16 +261,45 @@ def _values_one_sensor_post(post, F_site):
             **derived_quantities(M), "tmi_rms_nT": np.sqrt(np.mean(d**2, axis=1))[:, None]}
 
 
+def term_names(model):
+    """The correction terms (:data:`bayescal.bayes.terms.TERMS`) of a model name, in order."""
+    from bayescal.bayes.terms import TERMS
+
+    return [p for p in str(model).split("+") if p in TERMS]
+
+
+def _sensor_delta(recording, names, i, model, coef, g):
+    """Sensor ``i``'s corrections (N, 3) in the recording's units, the terms at ``coef``."""
+    from bayescal.bayes.terms import TERMS
+
+    F = recording.f_ref if recording.f_ref is not None else np.full(recording.n, 5e4)
+    data = sensor_data(recording, names, i, F, recording.f_ref is not None, 0.0)
+    if g != 1.0:   # the terms were fitted to the readings scaled by g
+        from dataclasses import replace
+
+        data = replace(data, x=data.x * g)
+    delta = np.zeros((recording.n, 3))
+    for t in term_names(model):
+        term = TERMS[t]
+        beta = np.array([float((coef.get(f"{t}.{lab}") or {}).get("mean", 0.0))
+                         for lab in term.labels])
+        delta += np.einsum("p,npa->na", beta, term.features(data))
+    return delta / g
+
+
 def chosen_correction(diagnostics, recording, names, factor=None):
-    """The chosen one-sensor model's corrections per epoch, from a calibration's diagnostics.
+    """The chosen model's corrections per epoch, from a calibration's diagnostics.
 
     For a one-sensor array the chosen model (``diagnostics["chosen_model"]``,
     e.g. ``"ar1+nonlinearity+drift"``) *is* the calibration, so its residuals
     are ``|U (x - O - delta)| - (F + c)``: ``delta`` the terms' corrections
     (:mod:`bayescal.bayes.terms`) at their posterior means
     (``diagnostics["model_selection"][s]["coefficients"]``), ``c`` the F_ref
-    offset. Everything needed is in ``calibration.json`` and the recording, so
-    the report regenerated later shows the same residuals.
+    offset. For a larger array, the terms of ``diagnostics["array_terms"]``
+    (sensor to model: the terms subtracted from its readings before the array
+    posterior, plug-in) and no F_ref offset. Everything needed is in
+    ``calibration.json`` and the recording, so the report regenerated later
+    shows the same residuals.
 
     Parameters
     ----------
@@ -286,35 +315,32 @@ def chosen_correction(diagnostics, recording, names, factor=None):
     Returns
     -------
     (delta (N, S, 3), f_offset (S,), model) or None
-        None when the calibration is the seed paper's model (every array of two
-        or more sensors, whose joint posterior is that model).
+        None when the calibration is the seed paper's model.
     """
-    chosen = str(diagnostics.get("chosen_model") or "base")
     sel = (diagnostics.get("model_selection") or {})
-    if len(names) != 1 or chosen.startswith("base") or names[0] not in sel:
+    g = factor if factor is not None else (diagnostics.get("units") or {}).get("applied_factor")
+    g = float(g) if g else 1.0
+    if len(names) > 1:
+        terms = {s: m for s, m in (diagnostics.get("array_terms") or {}).items()
+                 if s in names and s in sel and term_names(m)}
+        if not terms:
+            return None
+        delta = np.zeros((recording.n, len(names), 3))
+        for s, m in terms.items():
+            i = names.index(s)
+            delta[:, i] = _sensor_delta(recording, names, i, m, sel[s].get("coefficients") or {},
+                                        g)
+        label = "; ".join(f"{s}: {'+'.join(term_names(m))}" for s, m in terms.items())
+        return delta, np.zeros(len(names)), f"base, with {label} subtracted (plug-in)"
+    chosen = str(diagnostics.get("chosen_model") or "base")
+    if chosen.startswith("base") or names[0] not in sel:
         return None
     info = sel[names[0]]
     if info.get("chosen") != chosen:
         return None
     coef = info.get("coefficients") or {}
-    g = factor if factor is not None else (diagnostics.get("units") or {}).get("applied_factor")
-    g = float(g) if g else 1.0
-    from bayescal.bayes.terms import TERMS
-
-    terms = [p for p in chosen.split("+") if p in TERMS]
-    F = recording.f_ref if recording.f_ref is not None else np.full(recording.n, 5e4)
-    data = sensor_data(recording, names, 0, F, recording.f_ref is not None, 0.0)
-    if g != 1.0:   # the terms were fitted to the readings scaled by g
-        from dataclasses import replace
-
-        data = replace(data, x=data.x * g)
-    delta = np.zeros((recording.n, 3))
-    for t in terms:
-        term = TERMS[t]
-        beta = np.array([float((coef.get(f"{t}.{lab}") or {}).get("mean", 0.0))
-                         for lab in term.labels])
-        delta += np.einsum("p,npa->na", beta, term.features(data))
     c = float((coef.get("fref_offset_nT") or {}).get("mean", 0.0))
-    if not terms and c == 0.0:
+    if not term_names(chosen) and c == 0.0:
         return None
-    return (delta / g)[:, None, :], np.array([c]), chosen
+    delta = _sensor_delta(recording, names, 0, chosen, coef, g)
+    return delta[:, None, :], np.array([c]), chosen
