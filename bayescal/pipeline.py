@@ -458,12 +458,13 @@ def _calibrate(recording, array, method="bayes", seed=0, progress=False, models=
         from bayescal.bayes.pointwise import pointwise_loo
         from bayescal.io.posterior import posterior_tree
 
-        one = len(names) == 1 and models != "base"
+        one = len(names) == 1
         if one:  # the array model of one sensor is its own model: the chosen one, exactly
             from bayescal.bayes.choose import one_sensor_posterior
 
             post = one_sensor_posterior(recording, array, x, F, fsrc, ls, seed=seed,
-                                        max_seconds=bayes_options.get("max_seconds", 300.0))
+                                        max_seconds=bayes_options.get("max_seconds", 300.0),
+                                        select=models != "base")
         else:
             post = sample_posterior(x, F, array, ls, f_source=fsrc, seed=seed,
                                     progress=progress, **bayes_options)

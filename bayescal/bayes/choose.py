@@ -144,7 +144,8 @@ def needs(spec):
     return [f"{FEATURE_WORDS.get(p, p)} ({p})" for p in parts]
 
 
-def one_sensor_posterior(recording, array, x, F, f_source, ls, seed=0, max_seconds=300.0):
+def one_sensor_posterior(recording, array, x, F, f_source, ls, seed=0, max_seconds=300.0,
+                         select=True):
     """The posterior of a one-sensor array: its chosen model's, exact and PSIS-checked.
 
     For one sensor the array model is the sensor's own scalar model, so the
@@ -153,7 +154,8 @@ def one_sensor_posterior(recording, array, x, F, f_source, ls, seed=0, max_secon
     the sensor type from the data when the file gives none, widened where in
     conflict), the model is chosen by PSIS-LOO, and its posterior (Laplace
     checked by PSIS, emcee on the exact posterior when the check fails) is the
-    calibration.
+    calibration. With ``select=False`` (``--models base``) the seed paper's
+    model is the calibration, by the same exact one-sensor posterior.
 
     Returns
     -------
@@ -166,8 +168,9 @@ def one_sensor_posterior(recording, array, x, F, f_source, ls, seed=0, max_secon
 
     resolution = resolve_priors(array, ls, x, F)
     f_known = f_source == "F_ref"
-    choice = choose_models(recording, array, resolution.priors, F, f_known, ls.offsets,
-                           ls.uppers, ls.noise, seed=seed)
+    choice = (choose_models(recording, array, resolution.priors, F, f_known, ls.offsets,
+                            ls.uppers, ls.noise, seed=seed) if select
+              else ModelChoice({}, {}, []))   # --models base: the seed paper's model only
     s = array.names[0]
     sel = choice.per_sensor.get(s)
     if sel is None:                     # too few epochs to choose: the base model

@@ -434,4 +434,8 @@ def test_real_hmc5883l_noise_vs_static(real_data, tmp_path, capsys):
     assert sel["chosen"] != "base"
     assert -base["delta"] > 4 * base["delta_se"]
     assert cmp_["at_rest_nT"] < post < base["noise_nT"][0]
-    assert any(f"prefer the model '{sel['chosen']}'" in w for w in js["warnings"])
+    assert any(f"(the model '{sel['chosen']}'" in w for w in js["warnings"])
+    # the in-sample residual is the chosen model's (its terms applied): about its own noise
+    res = js["residuals"]["tmi_rms_nT"]["calibrated"]["s1"]
+    assert js["residuals"]["model"] == d["chosen_model"]
+    assert res < 1.15 * post, (res, post)
