@@ -9,10 +9,15 @@
 2. The MagNav fluxgate segment (aircraft, ``F_ref``): residual and its lag-1
    autocorrelation with and without the platform (eddy-current) terms, beside
    a plain 18-term Tolles-Lawson least-squares fit of the same segment.
+3. With ``--array-seeds K``: the 4-sensor cross with a 50 nT nonlinearity on
+   sensor s3, calibrated with ``--models base`` and ``auto`` (s3's model chosen
+   because its checks find a misfit, the array posterior sampled again with its
+   nonlinearity subtracted, plug-in): s3's residual, noise and the share of its
+   offsets' 90 % intervals holding the truth.
 
 Usage::
 
-    python scripts/bench_models.py [--seeds 20] [--n 1500] [--calibrate 3]
+    python scripts/bench_models.py [--seeds 20] [--n 1500] [--calibrate 3] [--array-seeds 5]
 """
 
 from __future__ import annotations
@@ -161,13 +166,53 @@ def magnav_study():
           f"{ls.rms:.2f} nT\n")
 
 
+def array_study(seeds, n=1000):
+    """A 4-sensor cross with a 50 nT nonlinearity on s3: base array posterior vs --models auto."""
+    from bayescal import calibrate
+    from bayescal.io.arrayfile import read_array
+    from bayescal.simulate import simulate
+
+    arr = read_array(os.path.join(ROOT, "data", "cross4-demo.toml"))
+    out = {"base": [], "auto": []}
+    t0 = time.perf_counter()
+    for k in range(seeds):
+        sim = simulate(arr, n=n, seed=200 + k)
+        x = sim.recording.fields["s3"]
+        c, h = 0.5 * (x.max(0) + x.min(0)), 0.5 * (x.max(0) - x.min(0))
+        z = (x - c) / h
+        sim.recording.fields["s3"] = x + 50.0 * (z**2 - np.mean(z**2, axis=0))
+        for models in out:
+            t1 = time.perf_counter()
+            cal = calibrate(sim.recording, arr, seed=k, models=models, holdout=False).calibration
+            q = cal.sensors["s3"]["offset_nT"]
+            lo, hi = np.asarray(q["hdi90"]).T
+            tru = sim.truth.offsets[2]
+            out[models].append((cal.residuals["tmi_rms_nT"]["calibrated"]["s3"], cal.noise[2],
+                                np.mean((lo <= tru) & (tru <= hi)),
+                                bool(cal.diagnostics["model_checks"]["misfit"]),
+                                time.perf_counter() - t1))
+    print(f"## 4-sensor cross, 50 nT nonlinearity on s3 (noise 1 nT, {n} epochs, {seeds} seeds, "
+          f"{time.perf_counter() - t0:.0f} s)\n")
+    print("| models | s3 residual rms (nT) | s3 noise (nT) | s3 offsets in 90 % HDI | misfit "
+          "after | seconds |\n|---|---|---|---|---|---|")
+    for m, rows in out.items():
+        a = np.array(rows, float)
+        print(f"| {m} | {a[:, 0].mean():.2f} | {a[:, 1].mean():.2f} | {100 * a[:, 2].mean():.0f} % "
+              f"| {int(a[:, 3].sum())} of {len(a)} | {a[:, 4].mean():.0f} |")
+    print()
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--n", type=int, default=1500)
     ap.add_argument("--calibrate", type=int, default=0,
                     help="also run bayescal.calibrate end to end on this many seeds")
+    ap.add_argument("--array-seeds", type=int, default=0,
+                    help="also the 4-sensor array study (base vs --models auto) on this many seeds")
     a = ap.parse_args(argv)
+    if a.array_seeds:
+        array_study(a.array_seeds)
     magnav_study()
     nonlinearity_study(a.seeds, a.n, a.calibrate)
 

@@ -95,7 +95,7 @@ def test_report_shows_the_model_comparison(nonlinear, tmp_path):
 def test_array_misfit_sensor_gets_its_model_and_terms(cross_array):
     """--models auto on a 4-sensor array: selection on the sensor the checks flag, named, and
     the array posterior sampled again with its chosen terms subtracted (plug-in)."""
-    sim = simulate(cross_array, n=600, seed=1)
+    sim = simulate(cross_array, n=400, seed=1)
     x = sim.recording.fields["s3"]
     c, h = 0.5 * (x.max(0) + x.min(0)), 0.5 * (x.max(0) - x.min(0))
     z = (x - c) / h
