@@ -71,7 +71,7 @@ def _coefficients(sel):
 
 
 def choose_models(recording, array, priors, F, f_known, seed_offsets, seed_uppers, seed_noise,
-                  seed=0, max_terms=3, sensors=None):
+                  seed=0, max_terms=3, sensors=None, max_seconds=60.0):
     """Choose each sensor's model by PSIS-LOO.
 
     Parameters
@@ -90,6 +90,8 @@ def choose_models(recording, array, priors, F, f_known, seed_offsets, seed_upper
     max_terms : int
     sensors : list of str, optional
         Only these sensors (default: every one).
+    max_seconds : float
+        emcee's budget for each chosen model's posterior (when needed).
 
     Returns
     -------
@@ -107,7 +109,7 @@ def choose_models(recording, array, priors, F, f_known, seed_offsets, seed_upper
             continue
         sel = select_model(data, priors[i], fprior,
                            (seed_offsets[i], seed_uppers[i], float(seed_noise[i])),
-                           seed=seed + 101 * i, max_terms=max_terms)
+                           seed=seed + 101 * i, max_terms=max_terms, max_seconds=max_seconds)
         per[s] = sel
         post = sel.posterior
         diag[s] = {"chosen": sel.chosen.name,
@@ -169,7 +171,7 @@ def one_sensor_posterior(recording, array, x, F, f_source, ls, seed=0, max_secon
     resolution = resolve_priors(array, ls, x, F)
     f_known = f_source == "F_ref"
     choice = (choose_models(recording, array, resolution.priors, F, f_known, ls.offsets,
-                            ls.uppers, ls.noise, seed=seed) if select
+                            ls.uppers, ls.noise, seed=seed, max_seconds=max_seconds) if select
               else ModelChoice({}, {}, []))   # --models base: the seed paper's model only
     s = array.names[0]
     sel = choice.per_sensor.get(s)

@@ -248,7 +248,7 @@ def _subset(data, idx):
 
 
 def select_model(data, priors, field_prior, start, seed=0, max_terms=3, loo_epochs=400,
-                 candidates=None, draws=400, fit_epochs=3000, loo_draws=400):
+                 candidates=None, draws=400, fit_epochs=3000, loo_draws=400, max_seconds=60.0):
     """Choose one sensor's model by PSIS-LOO (greedy forward selection).
 
     Parameters
@@ -273,6 +273,9 @@ def select_model(data, priors, field_prior, start, seed=0, max_terms=3, loo_epoc
         fitted on all of them (:attr:`ModelSelection.posterior`).
     loo_draws : int
         Draws per epoch in PSIS-LOO.
+    max_seconds : float
+        emcee's budget for the chosen model's posterior, when its Laplace
+        approximation fails the PSIS check.
 
     Returns
     -------
@@ -357,5 +360,5 @@ def select_model(data, priors, field_prior, start, seed=0, max_terms=3, loo_epoc
     table.sort(key=lambda r: -r["elpd"])
     # the chosen model on every epoch, from its mode on the subsample
     model = SensorModel(current, full, priors, field_prior)
-    post = sensor_posterior(model, best_post.mode, seed=seed, draws=1000)
+    post = sensor_posterior(model, best_post.mode, seed=seed, draws=1000, max_seconds=max_seconds)
     return ModelSelection(current, post, table, len(sub), time.perf_counter() - t0)
