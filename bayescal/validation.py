@@ -114,6 +114,14 @@ def _fold(cal, posterior, g):
                     q[key][part] = np.asarray(q[key][part], float) * f
     if posterior is not None:
         fold_units(posterior, g)
+        loo = cal.diagnostics.get("loo") or {}
+        if loo.get("elpd") is not None and "log_likelihood" in posterior.children:
+            # the density of the raw readings: the Jacobian of the units, per epoch
+            shift = int(posterior["log_likelihood"].attrs.get("datum_dims", 0)) * float(
+                np.log(g))
+            loo["elpd"] += loo["epochs_stored"] * shift
+            loo["elpd_per_epoch"] += shift
+            loo["elpd_all_epochs"] += loo["epochs"] * shift
 
 
 def _posterior_draws(posterior, names):

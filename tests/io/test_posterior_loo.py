@@ -148,3 +148,15 @@ def test_pointwise_loo_of_a_known_case():
     out = pointwise_loo(Pointwise(ll, np.arange(30), 60, "test", 1))
     assert abs(out["elpd_per_epoch"] + 1.0) < 0.01 and out["elpd_all_epochs"] == pytest.approx(
         60 * out["elpd_per_epoch"])
+
+
+def test_arbitrary_units_loo_is_of_the_raw_readings(tmp_path):
+    """Readings 5.6 x short of nT (calibrated to the site field): both LOOs of the raw data."""
+    (tmp_path / "one.toml").write_text(ONE)
+    arr = read_array(tmp_path / "one.toml")
+    sim = simulate(arr, n=400, seed=5)
+    rec = sim.recording
+    rec.fields["s1"] = np.asarray(rec.fields["s1"], float) / 5.6
+    run = calibrate(rec, arr, seed=0, holdout=False)
+    assert run.calibration.diagnostics["units"].get("applied_factor"), run.calibration.warnings
+    _check_file(run, tmp_path, rec)
