@@ -117,7 +117,8 @@ def choose_models(recording, array, priors, F, f_known, seed_offsets, seed_upper
                                   *applicable_terms(data)],
                    "table": [{k: (round(v, 3) if isinstance(v, float) else v)
                               for k, v in row.items()} for row in sel.table],
-                   "loo_epochs": sel.epochs_used, "path": post.path,
+                   "loo_epochs": sel.epochs_used, "elpd_epochs": sel.fit_epochs,
+                   "path": post.path,
                    "khat": round(post.khat, 3), "converged": post.converged,
                    "coefficients": _coefficients(sel), "seconds": round(sel.seconds, 2)}
         diag[s]["needs"] = needs(sel.chosen)

@@ -211,6 +211,8 @@ class ModelSelection:
         (such a model is never chosen).
     epochs_used : int
         Epochs in the LOO subsample.
+    fit_epochs : int
+        Epochs the candidates were fitted on; every ``elpd`` is scaled to them.
     """
 
     chosen: ModelSpec
@@ -218,6 +220,7 @@ class ModelSelection:
     table: list
     epochs_used: int
     seconds: float = 0.0
+    fit_epochs: int = 0
 
 
 def _summary_row(name, elpd_i, N, post, kk):
@@ -361,4 +364,4 @@ def select_model(data, priors, field_prior, start, seed=0, max_terms=3, loo_epoc
     # the chosen model on every epoch, from its mode on the subsample
     model = SensorModel(current, full, priors, field_prior)
     post = sensor_posterior(model, best_post.mode, seed=seed, draws=1000, max_seconds=max_seconds)
-    return ModelSelection(current, post, table, len(sub), time.perf_counter() - t0)
+    return ModelSelection(current, post, table, len(sub), time.perf_counter() - t0, N)

@@ -129,7 +129,10 @@ def _selection_block(doc, p, d, per_sensor=5):
         p.text("Each sensor's model chosen by greedy forward selection on the expected log "
                "predictive density (PSIS-LOO): a feature (per-axis noise, AR(1) residuals, F_ref "
                "offset, drift, nonlinearity, temperature, eddy currents) is added while it gains "
-               "more than max(4, 2 se). Δ is against the chosen model."
+               "more than max(4, 2 se). Δ is against the chosen model; elpd is over the "
+               "epochs the candidates were fitted on ("
+               + ", ".join(f"{s} {v.get('elpd_epochs', '?')}" for s, v in sel.items()
+                           if "table" in v) + "), estimated from a subsample of them."
                + (f" Scope: {scope}." if scope else "")
                + (" The chosen model is the calibration reported." if one else
                   " The array posterior keeps the seed paper's model (base): where a sensor "
