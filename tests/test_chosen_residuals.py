@@ -53,6 +53,18 @@ def test_in_sample_residual_is_the_chosen_models(nonlinear):
     assert bare > 3 * NOISE, bare
 
 
+def test_models_base_is_the_seed_papers_model_and_leaves_the_misfit(nonlinear):
+    """--models base on one sensor: the exact one-sensor posterior of the seed paper's model."""
+    arr, rec, _ = nonlinear
+    cal = calibrate(rec, arr, seed=0, models="base", holdout=False).calibration
+    d = cal.diagnostics
+    assert d["chosen_model"] == "base" and d["converged"] and not d["model_selection"]
+    assert d["engine"].startswith("one-sensor model")
+    assert cal.residuals["model"] == "base"
+    assert cal.residuals["tmi_rms_nT"]["calibrated"]["s1"] > 3 * NOISE
+    assert d["model_checks"]["misfit"]
+
+
 def test_checks_and_holdout_use_the_chosen_model(nonlinear):
     _, _, cal = nonlinear
     mc = cal.diagnostics["model_checks"]
