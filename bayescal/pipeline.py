@@ -25,8 +25,8 @@ from bayescal.calib.twostage import calibrate_ls, coverage_warnings, residuals
 from bayescal.errors import CalibrationError, InputError
 from bayescal.io.runid import new_run_id
 
-__all__ = ["CalibrationRun", "calibrate", "field_for", "input_checks", "misfit_warnings",
-           "single_thread_blas", "static_noise"]
+__all__ = ["CalibrationRun", "calibrate", "field_for", "input_checks", "misfit_sensors",
+           "misfit_warnings", "model_readings", "single_thread_blas", "static_noise"]
 
 MISFIT_RATIO = 1.5   # posterior noise above this many times the static noise is a misfit
 
@@ -220,12 +220,17 @@ def calibrate(recording, array, method="bayes", seed=0, progress=False, static=N
     """
     from bayescal.validation import after_calibration, before_calibration
 
+    if models not in ("auto", "select", "base"):
+        raise InputError(f"unknown --models {models!r} (auto, select or base)")
     run_id = new_run_id()
     with single_thread_blas():
         units, rec_in = before_calibration(recording, array)
         cal, posterior = _calibrate(rec_in, array, method, seed, progress, models,
                                     **bayes_options)
         after_calibration(cal, posterior, recording, array, units, holdout=holdout, seed=seed)
+        if method == "bayes" and len(array.names) > 1:
+            cal, posterior = _array_models(rec_in, recording, array, units, cal, posterior,
+                                           models, seed, progress, holdout, bayes_options)
         cal.extra["run_id"] = run_id
         if posterior is not None:
             posterior["posterior"].attrs["run_id"] = run_id
@@ -269,23 +274,139 @@ def _identifiability(x, F, cal, array, diag, fsrc, values):
         return {"error": f"{type(exc).__name__}: {exc}"}
 
 
-def _select_models(models, n_sensors, n_epochs):
-    """Whether to choose the sensors' models by PSIS-LOO (``models``: auto, select or base)."""
-    if models not in ("auto", "select", "base"):
-        raise InputError(f"unknown --models {models!r} (auto, select or base)")
-    if models == "auto":
-        return n_sensors <= 2   # one sensor: the chosen model is the calibration itself
-    return models == "select"
+def model_readings(diag, recording, names, x, F, factor=None):
+    """Readings and field as the chosen model sees them: ``(x - delta, F + c, model name)``.
+
+    For a one-sensor calibration whose chosen model has terms (drift,
+    nonlinearity, temperature, eddy currents) or an F_ref offset
+    (:func:`bayescal.bayes.choose.chosen_correction`), its residuals are those
+    of the corrected readings; otherwise ``x`` and ``F`` themselves and the
+    name of the model the calibration is (``"base"`` for an array).
+    """
+    from bayescal.bayes.choose import chosen_correction
+
+    corr = chosen_correction(diag, recording, names, factor=factor)
+    model = str(diag.get("chosen_model") or "base") if len(names) == 1 else "base"
+    if corr is not None and len(names) > 1:   # the readings calibrated were corrected already
+        return x, F, corr[2]
+    if corr is None:
+        return x, F, model
+    delta, c, model = corr
+    return x - delta, np.asarray(F, float) + c[0], model
 
 
-def _richer_models(recording, array, F, fsrc, ls, seed, diag, warns):
-    """Choose each sensor's model by PSIS-LOO; the comparison goes into the diagnostics."""
-    from bayescal.bayes.choose import choose_models
+def _array_pointwise(x, F, values, fsrc):
+    """Per-epoch log likelihoods of the array model's draws (:mod:`bayescal.bayes.pointwise`)."""
+    from bayescal.bayes.pointwise import Pointwise, array_loglik, epoch_subset
 
-    choice = choose_models(recording, array, _posterior_priors(array, diag), F, fsrc == "F_ref",
-                           ls.offsets, ls.uppers, ls.noise, seed=seed)
-    diag["model_selection"] = choice.diagnostics
-    warns += choice.warnings
+    D = len(values["offset_nT"])
+    ep = epoch_subset(len(x), D)
+    free = fsrc != "F_ref"
+    ll = array_loglik(x[ep], F[ep], values["offset_nT"], values["matrix"], values["noise_nT"],
+                      field=np.asarray(values["field_total_nT"], float) if free else None)
+    S = x.shape[1]
+    return Pointwise(ll, ep, len(x), f"each epoch's {3 * S} readings (nT) under the array "
+                     "model (bayescal.bayes.exact), the robust weights not applied", 3 * S)
+
+
+def misfit_sensors(checks):
+    """Sensors whose model checks find structure beyond noise (direction, drift, temperature)."""
+    out = []
+    for s, c in ((checks or {}).get("sensors") or {}).items():
+        if (c["direction"].get("verdict") == "structured"
+                or c["time"].get("drift_verdict") == "drift"
+                or (c.get("temperature") or {}).get("verdict") == "depends"):
+            out.append(s)
+    return out
+
+
+_KEEPS = ("the array calibration keeps the seed paper's model: treat its intervals as a lower "
+          "bound")
+_PLUGIN = ("the array posterior was sampled with these terms subtracted from its readings at "
+           "their one-sensor posterior means (plug-in: their own uncertainty is not in the "
+           "intervals)")
+
+
+def _selection_scope(models, cal):
+    """The sensors of an array whose models are chosen, and the scope in words."""
+    names = list(cal.names)
+    if models == "base":
+        return [], None
+    if models == "select" or len(names) <= 2:
+        return names, "every sensor"
+    bad = misfit_sensors(cal.diagnostics.get("model_checks"))
+    if not bad:
+        return [], ("auto: not run (no sensor's model checks found a misfit; --models select "
+                    "runs it on every sensor)")
+    return bad, f"auto: the sensors whose model checks found a misfit ({', '.join(bad)})"
+
+
+def _array_models(rec_in, recording, array, units, cal, posterior, models, seed, progress,
+                  holdout, bayes_options):
+    """Arrays of two or more sensors: the sensors' models; the array posterior with their terms.
+
+    Each sensor in scope (:func:`_selection_scope`: every one for ``select`` and
+    for arrays of two, the misfit ones for ``auto`` on larger arrays; model
+    selection costs ~10-60 s per sensor) gets its model chosen by PSIS-LOO
+    (``diagnostics["model_selection"]``, a warning naming the sensor and the
+    terms). When some need correction terms (drift, nonlinearity, temperature,
+    eddy currents), the array posterior is sampled again on the readings less
+    those terms at their one-sensor posterior means (plug-in, not a joint
+    posterior of the terms: ``diagnostics["array_terms"]``) and checked again;
+    noise features (per-axis noise, AR(1)) are reported only: the array model
+    has neither.
+
+    Returns
+    -------
+    (Calibration, posterior)
+    """
+    import time
+    from dataclasses import replace
+
+    from bayescal.bayes.choose import choose_models, chosen_correction, term_names
+    from bayescal.validation import after_calibration
+
+    sensors, scope = _selection_scope(models, cal)
+    if scope:
+        cal.diagnostics["model_selection_scope"] = scope
+    if not sensors:
+        return cal, posterior
+    t0 = time.perf_counter()
+    names = array.names
+    x = rec_in.stacked(names)
+    F, fsrc = field_for(rec_in, array)
+    ls = calibrate_ls(x, F, array.ref_index, names)
+    choice = choose_models(rec_in, array, _posterior_priors(array, cal.diagnostics), F,
+                           fsrc == "F_ref", ls.offsets, ls.uppers, ls.noise, seed=seed,
+                           sensors=sensors)
+    terms = {s: v["chosen"] for s, v in choice.diagnostics.items()
+             if term_names(v.get("chosen", ""))}
+    warns = list(choice.warnings)
+    extra = {"model_selection": choice.diagnostics, "model_selection_scope": scope}
+    if terms:
+        delta = chosen_correction({**extra, "array_terms": terms}, rec_in, names, factor=1.0)[0]
+        fields = dict(rec_in.fields)
+        for i, s in enumerate(names):
+            fields[s] = np.asarray(fields[s], float) - delta[:, i]
+        cal, posterior = _calibrate(replace(rec_in, fields=fields), array, "bayes", seed,
+                                    progress, "base", **bayes_options)
+        cal.diagnostics.update(extra, array_terms=terms)
+        after_calibration(cal, posterior, recording, array, units, holdout=holdout, seed=seed)
+        cal.residuals["model"] = chosen_correction(cal.diagnostics, rec_in, names, 1.0)[2]
+        if posterior is not None and "observed_data" in posterior.children:
+            posterior["observed_data"].attrs["note"] = (
+                "the readings less the chosen terms of diagnostics.array_terms (at their "
+                "posterior means), as the array posterior saw them")
+        warns = [w.replace(_KEEPS, _PLUGIN) if any(w.startswith(f"misfit: sensor {s}:")
+                                                   for s in terms) else w for w in warns]
+    else:
+        cal.diagnostics.update(extra)
+    cal.warnings = list(cal.warnings) + warns
+    if "seconds" in cal.diagnostics:
+        cal.diagnostics["seconds"] = round(cal.diagnostics["seconds"]
+                                           + time.perf_counter() - t0, 3)
+    return cal, posterior
+
 
 def _bias_checked(post, x, F, array, fsrc, bayes_options, mode, seed, recording=None):
     """The posterior after :func:`bayescal.bayes.biascheck.check_and_correct`.
@@ -339,11 +460,14 @@ def _calibrate(recording, array, method="bayes", seed=0, progress=False, models=
         Show a progress bar while sampling.
     models : {"auto", "select", "base"}
         Choose each sensor's model by PSIS-LOO (:mod:`bayescal.bayes.choose`):
-        ``auto`` for arrays of one or two sensors, ``select`` always, ``base``
-        never (the seed paper's model only).
+        ``auto`` for every sensor of arrays of one or two sensors and, on larger
+        arrays, for the sensors whose model checks find a misfit
+        (:func:`calibrate`); ``select`` for every sensor; ``base`` never (the
+        seed paper's model only). Only for one sensor does the chosen model
+        become the calibration; an array's posterior is the seed paper's model.
     bias_check : {"auto", "always", False}
-        The bias check of :mod:`bayescal.bayes.biascheck` (arrays of two or more
-        sensors): ``auto`` when the attitudes leave part of the sphere uncovered.
+        The bias check of :mod:`bayescal.bayes.biascheck`: ``auto`` when the
+        attitudes leave part of the sphere uncovered.
     **bayes_options
         Passed to :func:`bayescal.bayes.sample_posterior`.
 
@@ -372,14 +496,16 @@ def _calibrate(recording, array, method="bayes", seed=0, progress=False, models=
         diag = {"method": "ls", "converged": True}
     else:
         from bayescal.bayes.engine import sample_posterior
+        from bayescal.bayes.pointwise import pointwise_loo
         from bayescal.io.posterior import posterior_tree
 
-        one = len(names) == 1 and models != "base"
+        one = len(names) == 1
         if one:  # the array model of one sensor is its own model: the chosen one, exactly
             from bayescal.bayes.choose import one_sensor_posterior
 
             post = one_sensor_posterior(recording, array, x, F, fsrc, ls, seed=seed,
-                                        max_seconds=bayes_options.get("max_seconds", 300.0))
+                                        max_seconds=bayes_options.get("max_seconds", 300.0),
+                                        select=models != "base")
             if bias_check:
                 post = _bias_checked(post, x, F, array, fsrc, bayes_options, bias_check, seed,
                                      recording=recording)
@@ -391,15 +517,21 @@ def _calibrate(recording, array, method="bayes", seed=0, progress=False, models=
         cal, diag = post.calibration, post.diagnostics
         values, chains, log_prob, attrs = post.values, post.chains, post.log_prob, post.attrs
         warns += post.warnings
-        if not one and _select_models(models, len(names), recording.n):
-            _richer_models(recording, array, F, fsrc, ls, seed, diag, warns)
-        posterior = posterior_tree(values, chains, names, log_prob, attrs)
+        pw = post.pointwise if post.pointwise is not None else _array_pointwise(
+            x, F, values, fsrc)
+        diag["loo"] = pointwise_loo(pw)
+        observed = {"readings": x[pw.epochs], "t": np.asarray(recording.t, float)[pw.epochs],
+                    "F_ref": F[pw.epochs] if fsrc == "F_ref" else None}
+        posterior = posterior_tree(values, chains, names, log_prob, attrs, pointwise=pw,
+                                   observed=observed)
     F_res = F
     if fsrc != "F_ref" and cal.field_total.get("mean") is not None:
         F_res = np.full(len(F), float(cal.field_total["mean"]))  # the estimated site field
-    res = residuals(x, cal.offsets, cal.matrices, F_res, tensor_op=op)
+    x_res, F_mod, model = model_readings(diag, recording, names, x, F_res, factor=1.0)
+    res = residuals(x_res, cal.offsets, cal.matrices, F_mod, tensor_op=op)
+    res["tmi_rms_nT"]["raw"] = residuals(x, cal.offsets, cal.matrices, F_res)["tmi_rms_nT"]["raw"]
     cal.residuals = {"tmi_rms_nT": {k: dict(zip(names, map(float, v), strict=True))
-                                    for k, v in res["tmi_rms_nT"].items()}}
+                                    for k, v in res["tmi_rms_nT"].items()}, "model": model}
     if op is not None:
         cal.residuals["tensor_rms_nT_per_m"] = res["tensor_rms_nT_per_m"]
         cal.residuals["tensor_noise_floor_nT_per_m"] = float(op.noise_floor(cal.noise))

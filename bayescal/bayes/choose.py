@@ -19,7 +19,8 @@ from bayescal.bayes.selection import select_model
 from bayescal.bayes.terms import SensorData, applicable_terms
 from bayescal.calib.result import derived_quantities
 
-__all__ = ["ModelChoice", "choose_models", "one_sensor_posterior", "sensor_data"]
+__all__ = ["FEATURE_WORDS", "ModelChoice", "choose_models", "chosen_correction", "needs",
+           "one_sensor_posterior", "sensor_data"]
 
 #: Below this many epochs a sensor keeps the seed paper's model (LOO has little to go on).
 MIN_EPOCHS = 200
@@ -70,7 +71,7 @@ def _coefficients(sel):
 
 
 def choose_models(recording, array, priors, F, f_known, seed_offsets, seed_uppers, seed_noise,
-                  seed=0, max_terms=3):
+                  seed=0, max_terms=3, sensors=None, max_seconds=60.0):
     """Choose each sensor's model by PSIS-LOO.
 
     Parameters
@@ -87,6 +88,10 @@ def choose_models(recording, array, priors, F, f_known, seed_offsets, seed_upper
         The least-squares seed per sensor, (S, 3), (S, 3, 3), (S,).
     seed : int
     max_terms : int
+    sensors : list of str, optional
+        Only these sensors (default: every one).
+    max_seconds : float
+        emcee's budget for each chosen model's posterior (when needed).
 
     Returns
     -------
@@ -96,13 +101,15 @@ def choose_models(recording, array, priors, F, f_known, seed_offsets, seed_upper
     fprior = (array.field.total(), array.field.sd_nT)
     per, diag, warns = {}, {}, []
     for i, s in enumerate(names):
+        if sensors is not None and s not in sensors:
+            continue
         data = sensor_data(recording, names, i, F, f_known, fprior[1])
         if data.n < MIN_EPOCHS:
             diag[s] = {"chosen": "base", "reason": f"{data.n} epochs (< {MIN_EPOCHS})"}
             continue
         sel = select_model(data, priors[i], fprior,
                            (seed_offsets[i], seed_uppers[i], float(seed_noise[i])),
-                           seed=seed + 101 * i, max_terms=max_terms)
+                           seed=seed + 101 * i, max_terms=max_terms, max_seconds=max_seconds)
         per[s] = sel
         post = sel.posterior
         diag[s] = {"chosen": sel.chosen.name,
@@ -110,18 +117,34 @@ def choose_models(recording, array, priors, F, f_known, seed_offsets, seed_upper
                                   *applicable_terms(data)],
                    "table": [{k: (round(v, 3) if isinstance(v, float) else v)
                               for k, v in row.items()} for row in sel.table],
-                   "loo_epochs": sel.epochs_used, "path": post.path,
+                   "loo_epochs": sel.epochs_used, "elpd_epochs": sel.fit_epochs,
+                   "path": post.path,
                    "khat": round(post.khat, 3), "converged": post.converged,
                    "coefficients": _coefficients(sel), "seconds": round(sel.seconds, 2)}
+        diag[s]["needs"] = needs(sel.chosen)
         if sel.chosen.name != "base":
             base = next(r for r in sel.table if r["model"] == "base")
             warns.append(
-                f"misfit: sensor {s}: the data prefer the model '{sel.chosen.name}' to the seed "
-                f"paper's (elpd +{-base['delta']:.0f} +- {base['delta_se']:.0f} by PSIS-LOO); "
+                f"misfit: sensor {s}: the data ask for {', '.join(diag[s]['needs'])} beyond the "
+                f"seed paper's model (the model '{sel.chosen.name}': elpd "
+                f"+{-base['delta']:.0f} +- {base['delta_se']:.0f} by PSIS-LOO); "
                 + ("the calibration reported is that model's" if len(names) == 1 else
                    "the array calibration keeps the seed paper's model: treat its intervals "
                    "as a lower bound"))
     return ModelChoice(per, diag, warns)
+
+
+#: What each feature of a chosen model means, in words (warnings and the report).
+FEATURE_WORDS = {"axis-noise": "a noise level per axis", "ar1": "correlated residuals (AR(1))",
+                 "fref-offset": "an offset between F_ref and the field at the sensor",
+                 "drift": "offset drift in time", "nonlinearity": "axis nonlinearity",
+                 "temperature": "temperature coefficients", "eddy": "eddy-current terms"}
+
+
+def needs(spec):
+    """The features of a chosen :class:`ModelSpec` beyond the seed paper's model, in words."""
+    parts = [] if spec.name == "base" else spec.name.split("+")
+    return [f"{FEATURE_WORDS.get(p, p)} ({p})" for p in parts]
 
 
 def one_sensor_posterior(recording, array, x, F, f_source, ls, seed=0, max_seconds=300.0,
@@ -134,7 +157,8 @@ def one_sensor_posterior(recording, array, x, F, f_source, ls, seed=0, max_secon
     the sensor type from the data when the file gives none, widened where in
     conflict), the model is chosen by PSIS-LOO, and its posterior (Laplace
     checked by PSIS, emcee on the exact posterior when the check fails) is the
-    calibration. ``select=False`` keeps the seed paper's model (no selection).
+    calibration. With ``select=False`` (``--models base``) the seed paper's
+    model is the calibration, by the same exact one-sensor posterior.
 
     Returns
     -------
@@ -147,11 +171,9 @@ def one_sensor_posterior(recording, array, x, F, f_source, ls, seed=0, max_secon
 
     resolution = resolve_priors(array, ls, x, F)
     f_known = f_source == "F_ref"
-    if select:
-        choice = choose_models(recording, array, resolution.priors, F, f_known, ls.offsets,
-                               ls.uppers, ls.noise, seed=seed)
-    else:   # the seed paper's model only (the bias check's replicate)
-        choice = ModelChoice(per_sensor={}, diagnostics={})
+    choice = (choose_models(recording, array, resolution.priors, F, f_known, ls.offsets,
+                            ls.uppers, ls.noise, seed=seed, max_seconds=max_seconds) if select
+              else ModelChoice({}, {}, []))   # --models base: the seed paper's model only
     s = array.names[0]
     sel = choice.per_sensor.get(s)
     if sel is None:                     # too few epochs to choose: the base model
@@ -217,7 +239,21 @@ def one_sensor_posterior(recording, array, x, F, f_source, ls, seed=0, max_secon
                      "attitudes, or raise --max-seconds")
     lp = post.model.log_prob(post.draws).reshape(chains, -1)
     return PosteriorResult(calibration=cal, values=values, chains=chains, log_prob=lp,
-                           attrs=attrs, diagnostics=diag, warnings=warns)
+                           attrs=attrs, diagnostics=diag, warnings=warns,
+                           pointwise=_pointwise(post, chosen))
+
+
+def _pointwise(post, chosen):
+    """The chosen model's per-epoch log likelihoods of the draws (bounded in size)."""
+    from bayescal.bayes.pointwise import Pointwise, epoch_subset, sensor_loglik
+
+    N = post.model.data.n
+    ep = epoch_subset(N, len(post.draws))
+    ll = sensor_loglik(post.model, post.draws, ep)
+    what = ("each epoch's raw normal displacement (nT) under the one-sensor model "
+            f"'{chosen}'" + (", given the epoch before (AR(1) residuals)"
+                             if post.model.spec.ar1 else ""))
+    return Pointwise(ll, ep, N, what, 1)
 
 
 def _values_one_sensor_post(post, F_site):
@@ -229,3 +265,88 @@ def _values_one_sensor_post(post, F_site):
     return {"offset_nT": p["offset"][:, None, :], "matrix": M,
             "noise_nT": np.exp(p["log_noise"]).mean(axis=1)[:, None], "field_total_nT": Fd,
             **derived_quantities(M), "tmi_rms_nT": np.sqrt(np.mean(d**2, axis=1))[:, None]}
+
+
+def term_names(model):
+    """The correction terms (:data:`bayescal.bayes.terms.TERMS`) of a model name, in order."""
+    from bayescal.bayes.terms import TERMS
+
+    return [p for p in str(model).split("+") if p in TERMS]
+
+
+def _sensor_delta(recording, names, i, model, coef, g):
+    """Sensor ``i``'s corrections (N, 3) in the recording's units, the terms at ``coef``."""
+    from bayescal.bayes.terms import TERMS
+
+    F = recording.f_ref if recording.f_ref is not None else np.full(recording.n, 5e4)
+    data = sensor_data(recording, names, i, F, recording.f_ref is not None, 0.0)
+    if g != 1.0:   # the terms were fitted to the readings scaled by g
+        from dataclasses import replace
+
+        data = replace(data, x=data.x * g)
+    delta = np.zeros((recording.n, 3))
+    for t in term_names(model):
+        term = TERMS[t]
+        beta = np.array([float((coef.get(f"{t}.{lab}") or {}).get("mean", 0.0))
+                         for lab in term.labels])
+        delta += np.einsum("p,npa->na", beta, term.features(data))
+    return delta / g
+
+
+def chosen_correction(diagnostics, recording, names, factor=None):
+    """The chosen model's corrections per epoch, from a calibration's diagnostics.
+
+    For a one-sensor array the chosen model (``diagnostics["chosen_model"]``,
+    e.g. ``"ar1+nonlinearity+drift"``) *is* the calibration, so its residuals
+    are ``|U (x - O - delta)| - (F + c)``: ``delta`` the terms' corrections
+    (:mod:`bayescal.bayes.terms`) at their posterior means
+    (``diagnostics["model_selection"][s]["coefficients"]``), ``c`` the F_ref
+    offset. For a larger array, the terms of ``diagnostics["array_terms"]``
+    (sensor to model: the terms subtracted from its readings before the array
+    posterior, plug-in) and no F_ref offset. Everything needed is in
+    ``calibration.json`` and the recording, so the report regenerated later
+    shows the same residuals.
+
+    Parameters
+    ----------
+    diagnostics : dict
+        The calibration's diagnostics.
+    recording : Recording
+        The recording as given (raw units).
+    names : list of str
+    factor : float, optional
+        The units factor the calibration was made at (``diagnostics["units"]
+        ["applied_factor"]``; read from there by default).
+
+    Returns
+    -------
+    (delta (N, S, 3), f_offset (S,), model) or None
+        None when the calibration is the seed paper's model.
+    """
+    sel = (diagnostics.get("model_selection") or {})
+    g = factor if factor is not None else (diagnostics.get("units") or {}).get("applied_factor")
+    g = float(g) if g else 1.0
+    if len(names) > 1:
+        terms = {s: m for s, m in (diagnostics.get("array_terms") or {}).items()
+                 if s in names and s in sel and term_names(m)}
+        if not terms:
+            return None
+        delta = np.zeros((recording.n, len(names), 3))
+        for s, m in terms.items():
+            i = names.index(s)
+            delta[:, i] = _sensor_delta(recording, names, i, m, sel[s].get("coefficients") or {},
+                                        g)
+        label = "; ".join(f"{s}: {'+'.join(term_names(m))}" for s, m in terms.items())
+        return delta, np.zeros(len(names)), f"base, with {label} subtracted (plug-in)"
+    chosen = str(diagnostics.get("chosen_model") or "base")
+    if chosen.startswith("base") or names[0] not in sel:
+        return None
+    info = sel[names[0]]
+    if info.get("chosen") != chosen:
+        return None
+    coef = info.get("coefficients") or {}
+    c = float((coef.get("fref_offset_nT") or {}).get("mean", 0.0))
+    if not term_names(chosen) and c == 0.0:
+        return None
+    delta = _sensor_delta(recording, names, 0, chosen, coef, g)
+    return delta[:, None, :], np.array([c]), chosen
