@@ -136,7 +136,8 @@ def _mean_sd(values, key):
     return v.mean(axis=0), v.std(axis=0, ddof=1)
 
 
-def estimate_bias(values, replicate_values, names, free_field=True, family_p=FAMILY_P):
+def estimate_bias(values, replicate_values, names, free_field=True, family_p=FAMILY_P,
+                  determined=None):
     """Compare the replicates' posterior means with the calibration they were built from.
 
     Parameters
@@ -150,6 +151,10 @@ def estimate_bias(values, replicate_values, names, free_field=True, family_p=FAM
     free_field : bool
         The site field was a parameter (else it is not checked).
     family_p : float
+    determined : dict of str to ndarray of bool, optional
+        Per checked quantity, the entries the data determine (posterior sd well
+        below the prior's). Elsewhere the replicate's shift is the prior's pull,
+        not a bias of the fit: neither tested nor corrected (bias 0).
 
     Returns
     -------
@@ -163,10 +168,13 @@ def estimate_bias(values, replicate_values, names, free_field=True, family_p=FAM
         m, sd = _mean_sd(values, k)
         reps = np.mean([np.asarray(rv[k], float).mean(axis=0) for rv in replicate_values], axis=0)
         b = reps - m
-        with np.errstate(all="ignore"):
-            zk = np.where(sd > 0, b / sd, 0.0)
-        bias[k], z[k] = b, zk
         free = sd > 0
+        if determined is not None and k in determined:
+            free = free & np.asarray(determined[k], bool)
+            b = np.where(free, b, 0.0)
+        with np.errstate(all="ignore"):
+            zk = np.where(free, b / np.where(free, sd, 1.0), 0.0)
+        bias[k], z[k] = b, zk
         n_par += int(np.sum(free))
         if np.any(free):
             j = int(np.argmax(np.where(free, np.abs(zk), -1.0)))
@@ -218,6 +226,34 @@ def corrected_values(values, est):
     return out
 
 
+#: A parameter counts as determined by the data when its posterior sd is below this
+#: fraction of its prior sd.
+DETERMINED_RATIO = 0.3
+
+
+def _determined(values, diagnostics, array):
+    """Per checked quantity, the entries whose posterior sd is well below the prior's."""
+    from bayescal.bayes.priors import Priors
+
+    chosen = diagnostics.get("sensor_type_chosen") or {}
+    S = len(array.names)
+    sd_o, sd_d, sd_m = np.full((S, 3), np.inf), np.full(S, np.inf), np.full(S, np.inf)
+    for i, s in enumerate(array.names):
+        p = (chosen.get(s) or {}).get("priors")
+        if p:
+            pr = Priors(**p)
+            sd_o[i] = pr.offset_sd_nT
+            sd_d[i], sd_m[i] = pr.entry_sd()
+    prior_M = np.where(np.eye(3, dtype=bool)[None], sd_d[:, None, None], sd_m[:, None, None])
+    out = {}
+    for k, prior in (("offset_nT", sd_o), ("matrix", prior_M)):
+        sd = np.asarray(values[k], float).std(axis=0, ddof=1)
+        out[k] = sd < DETERMINED_RATIO * prior
+    out["field_total_nT"] = np.asarray(
+        np.std(values["field_total_nT"]) < DETERMINED_RATIO * array.field.sd_nT)
+    return out
+
+
 def check_and_correct(post, x, F, array, sample, seed=0, replicates=1, force=False):
     """Run the bias check on a posterior and return it, corrected where the check calls for it.
 
@@ -256,6 +292,12 @@ def check_and_correct(post, x, F, array, sample, seed=0, replicates=1, force=Fal
         F_rep = np.full(len(x), float(np.mean(q["field_total_nT"])))
     if not force and not needs_check(x, mean["offset_nT"], mean["matrix"], mean["noise_nT"]):
         return post, {"checked": False, "reason": "the attitudes cover the sphere"}, []
+    chosen_model = str(post.diagnostics.get("chosen_model", "base"))
+    if not chosen_model.startswith("base"):
+        # the replicate is calibrated by the seed paper's model: its shift is not the bias of
+        # a model with more terms
+        return post, {"checked": False,
+                      "reason": f"the chosen model '{chosen_model}' is not the seed paper's"}, []
     if not post.diagnostics.get("converged", True):
         # an unconverged posterior is reported as such; a replicate would not converge either
         return post, {"checked": False, "reason": "the posterior did not converge"}, []
@@ -265,7 +307,8 @@ def check_and_correct(post, x, F, array, sample, seed=0, replicates=1, force=Fal
         xr = replicate_readings(x, mean["offset_nT"], mean["matrix"], mean["noise_nT"], F_rep,
                                 rng)
         reps.append(sample(xr, seed + 1 + r).values)
-    est = estimate_bias(q, reps, array.names, free_field=free)
+    est = estimate_bias(q, reps, array.names, free_field=free,
+                        determined=_determined(q, post.diagnostics, array))
     report = {"checked": True, "replicates": replicates, "z_max": round(est.z_max, 2),
               "worst": est.worst, "critical_z": round(est.critical, 2),
               "significant": est.significant, "corrected": est.significant}

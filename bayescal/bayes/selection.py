@@ -160,6 +160,27 @@ def sensor_posterior(model, theta0, seed=0, S=2000, draws=1000, mcmc=True, max_s
             break
     S = len(x)
     diag = {"khat_threshold": round(thr, 3), "proposals": int(S)}
+    if not (khat <= thr and ess >= 100) and ess >= 20:
+        # the Laplace proposal failed its check: one adaptive step, a wider Student-t fitted
+        # to the weighted draws (a curved or skewed ridge), checked by PSIS in its own right
+        m2 = w @ x
+        d = x - m2
+        c2 = (d.T * w) @ d
+        x2, lq2 = _t_draws(rng, m2, 2.25 * 0.5 * (c2 + c2.T), max(S, 4000), df=5.0)
+        lp2 = model.log_prob(x2)
+        ok2 = np.isfinite(lp2)
+        if ok2.any():
+            lr2 = np.where(ok2, lp2 - lq2, -np.inf)
+            lr2 = lr2 - np.max(lr2[ok2])
+            lw2, k2 = psislw(np.where(ok2, lr2, -1e300))
+            w2 = np.exp(lw2 - special.logsumexp(lw2))
+            if np.all(np.isfinite(w2)) and np.isfinite(float(k2)):
+                thr2 = khat_threshold(len(x2))
+                diag["adapted"] = {"khat_laplace": round(khat, 3), "khat": round(float(k2), 3)}
+                if float(k2) <= thr2 and 1.0 / np.sum(w2**2) >= 100:
+                    x, lr, lw, ok, w, thr = x2, lr2, lw2, ok2, w2, thr2
+                    khat, ess, S = float(k2), float(1.0 / np.sum(w2**2)), len(x2)
+                    diag.update(khat_threshold=round(thr, 3), proposals=int(S))
     keep = ok & (lw > -np.inf)
     weighted = (x[keep], lr[keep])
     if khat <= thr and ess >= 100:
