@@ -20,6 +20,9 @@ from bayescal.bayes.exact import ExactModel
 from bayescal.bayes.importance import importance_sample
 from bayescal.bayes.marginal import MarginalModel
 from bayescal.bayes.model import ArrayModel
+from bayescal.bayes.ridge import RidgeModel, planar_normal
+from bayescal.bayes.ridge import fit as ridge_fit
+from bayescal.bayes.ridge import importance as ridge_importance
 from bayescal.bayes.sampler import (
     LaplaceProposal,
     SamplerResult,
@@ -202,8 +205,15 @@ def _regularised(cov):
     return np.outer(sd, sd) * ((v * np.maximum(w, 1e-9)) @ v.T)
 
 
-def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importance, opts):
+def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importance, opts,
+                    model=None):
     """PSIS-checked collapsed approximation, or emcee on the exact posterior.
+
+    ``model`` is the exact model sampled (``exact`` with the sphere's field model
+    checks the collapsed Gaussian; a planar turn's model, :mod:`bayescal.bayes.ridge`,
+    is never the collapsed one). When the collapsed check fails (or the model is
+    planar) the Laplace fit in ridge coordinates is checked by PSIS, and emcee runs in
+    those coordinates when that fails too.
 
     Returns (SamplerResult with ``extra = (offsets, matrices, noise, field)``,
     ImportanceResult, the path taken: ``"psis"`` or ``"mcmc"``).
@@ -213,6 +223,7 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
     import emcee
 
     t0 = time.perf_counter()
+    model = exact if model is None else model
     if mm is None:
         from bayescal.bayes.importance import ImportanceResult
 
@@ -221,6 +232,41 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
     else:
         imp = importance_sample(mm, exact, phi_map, cov, n=n_importance, rng=rng,
                                 ess_min=opts["ess_min"], n_max=10 * n_importance)
+    planar = getattr(model, "planar", False)
+    use_collapsed = path != "mcmc" and imp.ok and imp.ess >= opts["ess_min"] and not planar
+    rf = None
+    if not use_collapsed:
+        # the ridge coordinates (bayescal.bayes.ridge): the Laplace fit of the exact posterior
+        # there, checked by PSIS; emcee in them when the check fails
+        try:
+            rf = _ridge_fit(model, exact, imp, mm, phi_map)
+        except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+            rf = None
+        if rf is not None:
+            imp_c = imp
+            imp, _ = ridge_importance(rf, n_importance, rng, ess_min=opts["ess_min"],
+                                      n_max=10 * n_importance)
+            imp.collapsed = imp_c
+            if path != "mcmc" and imp.ok and imp.ess >= opts["ess_min"]:
+                use_collapsed = True
+        exact = model
+    if use_collapsed:
+        n_out = 4 * (min(4000, len(imp.theta)) // 4)
+        idx = imp.resample(n_out, rng)
+        th = imp.theta[idx].reshape(4, n_out // 4, -1)
+        draws, extra = _expand_exact(exact, th)
+        rhat, ess_b, ess_t, mrel = _diagnostics(draws)
+        res = SamplerResult(
+            draws=draws, log_prob=imp.log_p[idx].reshape(4, -1), converged=True,
+            rhat_max=float(np.nanmax(rhat)), ess_bulk_min=min(imp.ess, float(np.nanmin(ess_b))),
+            ess_tail_min=min(imp.ess, float(np.nanmin(ess_t))),
+            mcse_rel_max=float(max(np.nanmax(mrel), 1.0 / np.sqrt(imp.ess))), tau_max=1.0,
+            steps=0, burn=0, thin=1, acceptance=float("nan"),
+            seconds=time.perf_counter() - t0, worst=pnames[int(np.nanargmax(rhat))],
+            extra=extra)
+        return res, imp, "psis"
+    if rf is not None:
+        return _ridge_mcmc(rf, exact, pnames, seed, opts, t0), imp, "mcmc"
     if path != "mcmc" and imp.ok and imp.ess >= opts["ess_min"]:
         n_out = 4 * (min(4000, len(imp.theta)) // 4)
         idx = imp.resample(n_out, rng)
@@ -298,6 +344,56 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
         res.extra = _expand_exact(exact, res.phi[:, ::k])[1]
     res.seconds = time.perf_counter() - t0
     return res, imp, "mcmc"
+
+
+def _ridge_fit(model, exact, imp, mm, phi_map):
+    """The Laplace fit in ridge coordinates, started from the collapsed draws' best."""
+    good = np.isfinite(imp.log_p) & np.all(np.isfinite(imp.theta), axis=1)
+    if good.any():
+        start = imp.theta[int(np.argmax(np.where(good, imp.log_p, -np.inf)))]
+        cov = imp.moments()[1]
+    else:
+        sig = np.exp(phi_map[:exact.S])
+        Fv = phi_map[exact.S] if exact.free_field else exact.F0
+        start = exact.pack(exact.Oc, exact.Mc, sig, Fv)
+        cov = np.diag(np.maximum(1e-6, 1e-4 * np.abs(start)) ** 2)
+    if model.planar:
+        off, M, sig, Fv = exact.unpack(start[None])
+        start = model.pack(off, M, sig, Fv)[0]
+        cov = np.pad(cov, ((0, 1), (0, 1)))
+        cov[-1, -1] = float(np.mean(sig)) ** 2
+    return ridge_fit(RidgeModel(model, start), start, cov)
+
+
+def _ridge_mcmc(rf, exact, pnames, seed, opts, t0):
+    """Emcee in the whitened ridge coordinates, a Student-t independence move from the fit."""
+    import time
+
+    import emcee
+
+    nd = len(rf.z_mode)
+
+    def expand(z):
+        th = rf.ridge.to_exact(rf.theta(z.reshape(-1, nd)))[0]
+        return _expand_exact(exact, th.reshape((*z.shape[:2], nd)))
+
+    nw = opts.get("nwalkers") or max(64, 2 * nd + 2)
+    nw += nw % 2
+    moves = [(emcee.moves.MHMove(LaplaceProposal(rf.z_mode, rf.cov_z, df=30.0, inflate=1.1)),
+              0.5), (emcee.moves.DEMove(), 0.3), (emcee.moves.StretchMove(), 0.2)]
+    res = run_until_converged(rf.log_prob, rf.z_mode, rf.cov_z, pnames, seed=seed, nwalkers=nw,
+                              max_steps=opts["max_steps"],
+                              max_seconds=max(1.0, opts["max_seconds"]
+                                              - (time.perf_counter() - t0)),
+                              rhat_max=opts["rhat_max"], ess_min=opts["ess_min"],
+                              progress=opts["progress"], max_kept=125, expand=expand, moves=moves)
+    C, D = res.draws.shape[:2]
+    k = int(np.ceil(C * D / 4000))
+    if k > 1:   # R-hat and ESS were judged on all kept draws; report at most ~4000
+        res.draws, res.log_prob = res.draws[:, ::k], res.log_prob[:, ::k]
+        res.extra = expand(res.phi[:, ::k])[1]
+    res.seconds = time.perf_counter() - t0
+    return res
 
 
 def _hdi(a, prob=0.9):
@@ -427,6 +523,9 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
     off, M = c["off"], c["M"]
     rng = np.random.default_rng(seed)
     exact = ExactModel(x, F, ref, (off, M), free, fprior, priors, epoch_weights=weights)
+    normal = planar_normal(x, ref, weights, c["sig"][ref])
+    model = exact if normal is None else ExactModel(x, F, ref, (off, M), free, fprior, priors,
+                                                    epoch_weights=weights, planar_normal=normal)
     pnames = ([f"log_noise[{s}]" for s in names] + (["field"] if free else [])
               + [f"offset[{s},{a}]" for s in names for a in "xyz"]
               + [f"matrix[{s},{r}{c}]" for s in names for r in "xyz" for c in "xyz"])
@@ -434,7 +533,7 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
                                      n_importance, dict(
                                          nwalkers=nwalkers, max_steps=max_steps,
                                          max_seconds=max_seconds, rhat_max=rhat_max,
-                                         ess_min=ess_min, progress=progress))
+                                         ess_min=ess_min, progress=progress), model=model)
     off, M, sig, Fd = res.extra
     C, Dr, _ = res.draws.shape
     der = derived_quantities(M)
@@ -467,6 +566,10 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
                                               else None),
         "psis_khat_threshold": round(imp.threshold, 3), "psis_ess": round(imp.ess, 1),
         "psis_draws": len(imp.theta),
+        "psis_proposal": "collapsed" if imp.collapsed is None else "ridge",
+        "psis_khat_collapsed": (None if imp.collapsed is None or not np.isfinite(imp.collapsed.khat)
+                                else round(imp.collapsed.khat, 3)),
+        "field_model": "planar" if model.planar else "sphere",
         "robust": {"enabled": bool(robust), "downweighted_epochs": n_down,
                    "student_t_nu": NU, "outlier_p": OUTLIER_P},
         "sensor_type_chosen": resolution.sensor_type_chosen,

@@ -89,16 +89,26 @@ class ExactModel:
         Fixed weights of the epochs' log likelihoods (robust down-weighting).
     chunk : int
         Epochs per block when forming the moments (bounds memory).
+    planar_normal : ndarray (3,), optional
+        The turning axis as the reference's raw plane normal: the field model of
+        a planar turn (:mod:`bayescal.bayes.planar`) with one more parameter,
+        the field's component beta along the axis (last); the sphere otherwise.
     """
 
     def __init__(self, readings, F, ref, centre, free_field, field_prior, priors,
-                 epoch_weights=None, chunk=20000):
+                 epoch_weights=None, chunk=20000, planar_normal=None):
         x = np.asarray(readings, float)
         N, S, _ = x.shape
         self.N, self.S, self.ref = N, S, ref
         self.layout = Layout(S, ref, free_field)
         self.ndim = self.layout.ndim
         self.names = list(self.layout.names)
+        self.planar = planar_normal is not None
+        if self.planar:
+            self.normal = np.asarray(planar_normal, float) / np.linalg.norm(planar_normal)
+            self.beta_index = self.ndim
+            self.ndim += 1
+            self.names.append("beta_nT (field along the turning axis)")
         for p in self.layout.matrix[ref][_REF_DIAG]:
             self.names[p] = f"log {self.names[p]}"
         for i in range(S):
@@ -188,11 +198,12 @@ class ExactModel:
         F = th[:, L.field] if L.free_field else np.full(W, self.F0)
         return off, M, sig, F
 
-    def pack(self, offsets, matrices, noise, field=None):
+    def pack(self, offsets, matrices, noise, field=None, beta=None):
         """Flat parameter vectors (W, ndim) of calibrations (inverse of :meth:`unpack`).
 
         ``offsets`` (W, S, 3), ``matrices`` (W, S, 3, 3), ``noise`` (W, S) and
-        ``field`` (W,); one calibration without the leading axis gives (ndim,).
+        ``field`` (W,); one calibration without the leading axis gives (ndim,). A planar
+        model's ``beta`` defaults to the calibrated mean field along the axis.
         """
         single = np.ndim(noise) == 1
         off = np.asarray(offsets, float).reshape(-1, self.S, 3)
@@ -200,7 +211,7 @@ class ExactModel:
         sig = np.asarray(noise, float).reshape(-1, self.S)
         W = len(sig)
         L = self.layout
-        th = np.zeros((W, L.ndim))
+        th = np.zeros((W, self.ndim))
         c = np.einsum("wsab,wsb->wsa", M, off)
         for i in range(self.S):
             th[:, L.offset[i]] = c[:, i]
@@ -214,7 +225,24 @@ class ExactModel:
             th[:, L.lognoise[i]] = np.log(sig[:, i])
         if L.free_field:
             th[:, L.field] = self.F0 if field is None else np.asarray(field, float).reshape(-1)
+        if self.planar:
+            th[:, -1] = (self.mean_axis_field(off, M, sig) if beta is None
+                         else np.asarray(beta, float).reshape(-1))
         return th[0] if single else th
+
+    def axis(self, M):
+        """The turning axis in the output frame, ``M_ref^-T n / |.|`` (W, 3)."""
+        a = np.linalg.solve(np.swapaxes(M[:, self.ref], 1, 2), np.broadcast_to(
+            self.normal, (*M.shape[:1], 3))[..., None])[..., 0]
+        return a / np.linalg.norm(a, axis=1, keepdims=True)
+
+    def mean_axis_field(self, off, M, sig):
+        """The noise-weighted mean calibrated field along the turning axis (W,) nT."""
+        w = 1.0 / sig**2
+        xm = np.einsum("n,nsa->sa", self.epoch_weights, self._x) / self.n_eff
+        b = np.einsum("wsab,wsb->wsa", M, xm[None] - off)
+        bbar = np.einsum("ws,wsa->wa", w, b) / w.sum(axis=1, keepdims=True)
+        return np.einsum("wa,wa->w", self.axis(M), bbar)
 
     # ----------------------------------------------------------------- densities
     def log_prior(self, off, M, sig, F):
@@ -236,18 +264,39 @@ class ExactModel:
         lp -= np.sum(np.log(np.abs(np.linalg.det(M))), axis=1)
         if self.free_field:
             lp -= 0.5 * ((F - self.field_prior[0]) / self.field_prior[1]) ** 2
+            if self.planar:   # beta uniform on (-F, F), as the sphere's axial cosine
+                lp -= np.log(F)
         return lp
 
-    def _norm(self, s, Wt, F):
-        """Normalisers and Jacobian that do not depend on the epochs' values, per walker."""
+    def _norm(self, s, Wt, F, fh=None):
+        """Normalisers and Jacobian that do not depend on the epochs' values, per walker.
+
+        Sphere: the mean's radial dimension (``W^1/2``) and the direction's density
+        ``1 / 4 pi F^2``; planar: the mean's axial and radial dimensions (``W``)
+        and the azimuth's density on its circle ``1 / 2 pi B_h`` (``fh = B_h / F0``).
+        """
         n = self.n_eff
-        out = -3.0 * n * np.log(s).sum(axis=1) - 1.5 * n * np.log(Wt) + 0.5 * n * np.log(Wt)
+        out = -3.0 * n * np.log(s).sum(axis=1) - 1.5 * n * np.log(Wt)
+        if fh is not None:
+            return out + n * np.log(Wt) - n * np.log(fh)
+        out = out + 0.5 * n * np.log(Wt)
         if self.free_field:
             out = out - 2.0 * n * np.log(F / self.F0)
         return out
 
-    def log_likelihood(self, off, M, sig, F):
-        """Exact log likelihood (up to a constant) from the moments, per walker."""
+    def _fh2(self, F, beta):
+        """(B_h / F0)^2 = (F^2 - beta^2) / F0^2 of a planar turn."""
+        f = F / self.F0 if self.free_field else np.ones(len(beta))
+        return f**2 - (beta / self.F0) ** 2
+
+    def log_likelihood(self, off, M, sig, F, beta=None):
+        """Exact log likelihood (up to a constant) from the moments, per walker.
+
+        Planar (``beta`` given): the mean field's component along the axis is
+        ``N(beta, 1/W)`` and its radial residual across the axis,
+        ``(|bbar_h|^2 - B_h^2) / 2 B_h`` (``F_k / Fbar`` times it with ``F_ref``),
+        ``N(0, 1/W)``; both are quadratic forms in the same moments.
+        """
         s = sig / self.F0
         w = 1.0 / s**2
         Wt = w.sum(axis=1)
@@ -269,11 +318,26 @@ class ExactModel:
         else:
             f = np.ones(nW)
             c[:, 0] = 0.0
+        fh = None
+        ax = 0.0
+        if beta is not None:
+            a = self.axis(M)
+            JG = G.copy()
+            JG[:, :, :3] += np.eye(3)
+            g = np.einsum("wa,wad->wd", a, JG)                     # a . bbar / F0 = g . u
+            bb = beta / self.F0
+            ax = (np.einsum("wd,de,we->w", g, self.Suu, g) - 2.0 * bb * (g @ self.Suu[:, -1])
+                  + bb**2 * self.Suu[-1, -1])
+            B -= g[:, :, None] * g[:, None, :]
+            fh2 = self._fh2(F, beta)
+            c[:, 0] = c[:, 0] + bb**2
+            f = np.sqrt(fh2)
+            fh = f
         c[:, 2:] = B[:, self._iu[0], self._iu[1]] * self._mult
         ssq = np.sum((c @ self.Psi) * c, axis=1) / f**2
-        scal = -0.5 * Wt * ssq
+        scal = -0.5 * Wt * (ssq + ax)
         _, logdet = np.linalg.slogdet(M)
-        return rel + scal + self.n_eff * logdet.sum(axis=1) + self._norm(s, Wt, F)
+        return rel + scal + self.n_eff * logdet.sum(axis=1) + self._norm(s, Wt, F, fh)
 
     def _support(self, th, M, sig, F):
         ok = np.all(np.isfinite(th), axis=1)
@@ -282,6 +346,8 @@ class ExactModel:
         ok &= np.all((sig > 1e-9 * self.F0) & (sig < self.F0), axis=1)
         if self.free_field:
             ok &= F > 0
+        if self.planar:
+            ok &= self._fh2(F, th[:, -1]) > 0
         return ok
 
     def log_prob(self, theta):
@@ -292,8 +358,9 @@ class ExactModel:
         out = np.full(th.shape[0], -np.inf)
         if ok.any():
             k = np.flatnonzero(ok)
+            beta = th[k, -1] if self.planar else None
             with np.errstate(all="ignore"):
-                out[k] = (self.log_likelihood(off[k], M[k], sig[k], F[k])
+                out[k] = (self.log_likelihood(off[k], M[k], sig[k], F[k], beta)
                           + self.log_prior(off[k], M[k], sig[k], F[k]))
         out[~np.isfinite(out)] = -np.inf
         return out if np.ndim(theta) == 2 else float(out[0])
@@ -320,11 +387,21 @@ class ExactModel:
             dev = np.sum((b - bbar[:, :, None]) ** 2, axis=3)
             rel = -0.5 * np.einsum("n,ws,wns->w", om, w, dev)
             fk = (F / self.F0)[:, None] if self.free_field else self._f[None]
-            r = (np.sum(bbar**2, axis=2) - fk**2) / (2.0 * fk)
-            scal = -0.5 * Wt * (r**2 @ om)
+            fh = None
+            with np.errstate(all="ignore"):
+                if self.planar:
+                    bb = th[sl, -1][:, None] / self.F0
+                    z = np.einsum("wa,wna->wn", self.axis(M), bbar)
+                    fh = np.sqrt(self._fh2(F, th[sl, -1]))
+                    rho2 = np.sum(bbar**2, axis=2) - z**2
+                    den = 2.0 * fh[:, None] * (1.0 if self.free_field else fk)
+                    r2 = ((rho2 - (fk**2 - bb**2)) / den) ** 2 + (z - bb) ** 2
+                else:
+                    r2 = ((np.sum(bbar**2, axis=2) - fk**2) / (2.0 * fk)) ** 2
+            scal = -0.5 * Wt * (r2 @ om)
             _, logdet = np.linalg.slogdet(M)
             with np.errstate(all="ignore"):
-                v = (rel + scal + self.n_eff * logdet.sum(axis=1) + self._norm(s, Wt, F)
+                v = (rel + scal + self.n_eff * logdet.sum(axis=1) + self._norm(s, Wt, F, fh)
                      + self.log_prior(off, M, sig, F))
             out[sl] = np.where(ok & np.isfinite(v), v, -np.inf)
         return out if np.ndim(theta) == 2 else float(out[0])

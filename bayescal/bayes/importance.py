@@ -78,6 +78,8 @@ class ImportanceResult:
     khat, threshold, ess : float
     n_failed : int
         Draws of the noise sds whose conditional was not defined (dropped).
+    collapsed : ImportanceResult or None
+        When these are the ridge fit's draws: the collapsed Gaussian's check that failed.
     """
 
     theta: np.ndarray
@@ -88,6 +90,7 @@ class ImportanceResult:
     threshold: float
     ess: float
     n_failed: int
+    collapsed: object = None
 
     @property
     def ok(self):
