@@ -191,10 +191,6 @@ def planar(cross):
     return run(cross, 1500, 1.0, "planar", seed=3)
 
 
-@pytest.mark.xfail(reason="planar turn (issue 9, open): PSIS rejects the collapsed Gaussian "
-                   "(k-hat 0.8-1.2) and emcee on the exact posterior does not mix along the "
-                   "curved z-scale / xy-scale ridge within the budget (exit 3, honest but "
-                   "unconverged)", strict=False)
 def test_planar_turn_says_what_it_cannot_know(cross, planar):
     """Heading only: the two-stage seed is nonsense; the result says so and stays usable."""
     sim, cal, post = planar
@@ -216,12 +212,6 @@ def test_planar_turn_says_what_it_cannot_know(cross, planar):
     assert np.mean(bands.cal_sd) > 10 * np.mean(bands.noise_sd)
 
 
-PLANAR_BIAS = ("planar turn: the matrix diagonals sit ~10 posterior sd off along the ridge the "
-               "data leave free (z-scale vs xy-scale on |B| = F): the likelihood's N log det M "
-               "(noise isotropic in the output frame) pulls along it; see the engine report")
-
-
-@pytest.mark.xfail(strict=True, reason=PLANAR_BIAS)
 def test_planar_matrix_entries_honest(planar):
     sim, cal, _ = planar
     assert np.max(np.abs(zscores(cal, sim.truth))) < 4.5

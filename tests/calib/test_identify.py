@@ -80,9 +80,6 @@ def test_draws_measure_the_posterior_sd(cross_array):
     assert idf["summary"]["measured"]
 
 
-@pytest.mark.xfail(reason="planar turn (issue 9, open): with the exact engine's emcee not mixing "
-                   "along the ridge within the budget, the undetermined directions come out "
-                   "~0.5 of the prior's width (0.92-0.98 with the collapsed engine)", strict=False)
 def test_planar_posterior_is_as_wide_as_the_prior_where_undetermined(cross_array):
     """Measured on the engine: undetermined directions keep >= 0.8 of the prior's sd."""
     sim = simulate(cross_array, n=1000, noise_nT=1.0, attitudes="planar", seed=5,
