@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from bayescal.bayes.priors import priors_for
 from bayescal.calib.identify import (
