@@ -42,12 +42,14 @@ CASES = {
 }
 
 
-def score(cal, truth):
-    """Inside-90%-HDI flags and z-scores of offsets and free matrix entries."""
+def score(cal, truth, kinds=("offset_nT", "matrix")):
+    """Inside-90%-HDI flags and z-scores of offsets and/or free matrix entries."""
     inside, z = [], []
     for i, s in enumerate(cal.names):
         q = cal.sensors[s]
         for key, tv in (("offset_nT", truth.offsets[i]), ("matrix", truth.matrices[i])):
+            if key not in kinds:
+                continue
             sd = np.asarray(q[key]["sd"])
             h = np.asarray(q[key]["hdi90"])
             keep = sd > 0
@@ -56,15 +58,34 @@ def score(cal, truth):
     return np.array(inside), np.array(z)
 
 
+def heldout(arr, sim, cal, opts, n=2000):
+    """Total-field rms (nT) on a fresh recording of the same kind: calibration, true calibration.
+
+    Each against its own field: the calibration's posterior mean, the truth's true value.
+    """
+    o = {k: v for k, v in opts.items() if k not in ("n", "ranges")}
+    fresh = simulate(arr, n=n, seed=9999, errors=sim.errors, **o)
+    x = fresh.recording.stacked(arr.names)
+    F_true = arr.field.total()
+    F_est = cal.field_total["mean"]
+    b, bt = cal.correct(x), sim.truth.correct(x)
+    return (float(np.sqrt(np.mean((np.linalg.norm(b, axis=2) - F_est) ** 2))),
+            float(np.sqrt(np.mean((np.linalg.norm(bt, axis=2) - F_true) ** 2))))
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--max-seconds", type=float, default=60.0)
     p.add_argument("--cases", default=",".join(CASES))
+    p.add_argument("--ranges", default=None,
+                   help="draw the truth uniformly within simulate.HARDWARE_RANGES[RANGES] "
+                        "(e.g. fluxgate) instead of a good build")
     args = p.parse_args(argv)
     array = read_array(REPO / "data" / "cross4-demo.toml")
-    print("| case | seed | path | k-hat | converged (exit) | 90 % coverage | z rms | seconds |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| case | seed | path (proposal) | k-hat | converged (exit) | 90 % coverage | z rms | "
+          "offsets cov / z rms | matrix cov / z rms | held-out field nT (truth) | seconds |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name in args.cases.split(","):
         opts = dict(CASES[name])
         allin, allz = [], []
@@ -79,6 +100,8 @@ def main(argv=None):
                 errors = draw_errors(4, 0, "mems", priors_for("mems"), 300.0, rng)
                 for e in errors:
                     e.bias_nT = rng.normal(0.0, 1e4, 3)
+            if args.ranges and errors is None:
+                opts["ranges"] = args.ranges
             sim = simulate(arr, seed=10 + seed, errors=errors, **opts)
             t0 = time.perf_counter()
             try:
@@ -92,14 +115,21 @@ def main(argv=None):
             inside, z = score(cal, sim.truth)
             allin.append(inside)
             allz.append(z)
-            print(f"| {name} | {seed} | {d['posterior_path']} | {d['psis_khat']} | "
+            kinds = []
+            for kind in ("offset_nT", "matrix"):
+                ki, kz = score(cal, sim.truth, (kind,))
+                kinds.append(f"{100 * ki.mean():.0f} % / {np.sqrt(np.mean(kz**2)):.2f}")
+            ho, ho0 = heldout(arr, sim, cal, opts)
+            print(f"| {name} | {seed} | {d['posterior_path']} ({d.get('psis_proposal')}, "
+                  f"{d.get('field_model')}) | {d['psis_khat']} | "
                   f"{d['converged']} ({0 if d['converged'] else 3}) | "
                   f"{100 * inside.mean():.0f} % of {len(inside)} | "
-                  f"{np.sqrt(np.mean(z**2)):.2f} | {dt:.0f} |", flush=True)
+                  f"{np.sqrt(np.mean(z**2)):.2f} | {kinds[0]} | {kinds[1]} | "
+                  f"{ho:.2f} ({ho0:.2f}) | {dt:.0f} |", flush=True)
         if allin:
             a, z = np.concatenate(allin), np.concatenate(allz)
             print(f"| **{name}, all seeds** | | | | | {100 * a.mean():.0f} % of {len(a)} | "
-                  f"{np.sqrt(np.mean(z**2)):.2f} | |", flush=True)
+                  f"{np.sqrt(np.mean(z**2)):.2f} | | | | |", flush=True)
     return 0
 
 
