@@ -55,7 +55,9 @@ def run(sim, array, seed, path):
     orig = bayes.run_until_converged
 
     def wrapped(log_prob, x_map, cov, names, **kw):
-        box["model"] = log_prob.__self__
+        owner = log_prob.__self__
+        # emcee runs in the ridge coordinates (bayescal.bayes.ridge): the model is their exact one
+        box["model"] = owner.ridge.exact if hasattr(owner, "ridge") else owner
 
         def counted(p):
             t = time.perf_counter()
