@@ -87,9 +87,16 @@ class RidgeModel:
             beta0 = 0.0
         self.beta0 = float(beta0)
         self.h0 = float(np.sqrt(F0**2 - beta0**2))
-        self.n_scaled = 5 + 8 * (self.S - 1)
+        # a planar turn straightens the axial ridge; otherwise the overall scale's ridge with F
+        # (every row scaled by h = F / F0, as the one-sensor model's log F)
+        self.axial = bool(exact.planar)
+        self.rows = 2 if self.axial else 3
+        self.n_scaled = (5 + 8 * (self.S - 1)) if self.axial else (6 + 12 * (self.S - 1))
         names = list(exact.names)
         r = self.ref
+        if not self.axial:
+            self.names = names
+            return
         names[L.offset[r][0]], names[L.offset[r][1]] = f"c~[{r},x]/h", f"c~[{r},y]/h"
         names[L.offset[r][2]] = "mean calibrated z along the turning axis"
         for i in self.others:
@@ -100,6 +107,13 @@ class RidgeModel:
         self.names = names
 
     # ----------------------------------------------------------------- maps
+    def _h(self, F, beta):
+        """The scale h of the ridge: sqrt(F^2 - beta^2) / h0 (planar), F / F0 otherwise."""
+        with np.errstate(all="ignore"):
+            if self.axial:
+                return np.sqrt(F**2 - beta**2) / self.h0
+            return F / self.exact.F0
+
     def _field(self, th):
         return th[:, self.layout.field] if self.free_field else np.full(len(th), self.exact.F0)
 
@@ -125,18 +139,19 @@ class RidgeModel:
         q = self._internal_from_exact(th)
         U, ct, Mt, beta = q["U"], q["ct"], q["Mt"], q["beta"]
         F = self._field(th)
-        with np.errstate(all="ignore"):
-            h = np.sqrt(F**2 - beta**2) / self.h0
+        h = self._h(F, beta)
+        hz = 1.0 if self.axial else h
         out = th.copy()
-        out[:, L.offset[r]] = np.column_stack([ct[:, r, 0] / h, ct[:, r, 1] / h, beta])
+        out[:, L.offset[r]] = np.column_stack([ct[:, r, 0] / h, ct[:, r, 1] / h,
+                                               beta if self.axial else ct[:, r, 2] / h])
         out[:, L.matrix[r]] = np.column_stack([
             np.log(U[:, 0, 0] / h), U[:, 0, 1] / h, U[:, 0, 2] / h, np.log(U[:, 1, 1] / h),
-            U[:, 1, 2] / h, np.log(U[:, 2, 2])])
+            U[:, 1, 2] / h, np.log(U[:, 2, 2] / hz)])
         for i in self.others:
             m = Mt[:, i].copy()
-            m[:, :2] /= h[:, None, None]
-            gamma = Mt[:, i, 2] @ self.xbar[i] - beta - ct[:, i, 2]
-            out[:, L.offset[i]] = np.column_stack([ct[:, i, 0] / h, ct[:, i, 1] / h, gamma])
+            m[:, :self.rows] /= h[:, None, None]
+            z = (Mt[:, i, 2] @ self.xbar[i] - beta - ct[:, i, 2]) if self.axial else ct[:, i, 2] / h
+            out[:, L.offset[i]] = np.column_stack([ct[:, i, 0] / h, ct[:, i, 1] / h, z])
             out[:, L.matrix[i]] = m.reshape(-1, 9)
         if self.exact.planar:   # the field along the axis, relative to the calibrated mean
             out[:, -1] = th[:, -1] - beta
@@ -151,28 +166,29 @@ class RidgeModel:
         L, r, W = self.layout, self.ref, th.shape[0]
         F = self._field(th)
         beta = th[:, L.offset[r][2]]
+        h = self._h(F, beta)
         with np.errstate(all="ignore"):
-            h = np.sqrt(F**2 - beta**2) / self.h0
             logh = np.log(h)
+            hz = 1.0 if self.axial else h
             p = th[:, L.matrix[r]]
             U = np.zeros((W, 3, 3))
             U[:, 0, 0] = np.exp(np.clip(p[:, 0] + logh, -50, 50))
             U[:, 0, 1], U[:, 0, 2] = p[:, 1] * h, p[:, 2] * h
             U[:, 1, 1] = np.exp(np.clip(p[:, 3] + logh, -50, 50))
             U[:, 1, 2] = p[:, 4] * h
-            U[:, 2, 2] = np.exp(np.clip(p[:, 5], -50, 50))
+            U[:, 2, 2] = np.exp(np.clip(p[:, 5] + (0.0 if self.axial else logh), -50, 50))
             ct = np.zeros((W, self.S, 3))
             Mt = np.zeros((W, self.S, 3, 3))
             ct[:, r, 0] = th[:, L.offset[r][0]] * h
             ct[:, r, 1] = th[:, L.offset[r][1]] * h
-            ct[:, r, 2] = U[:, 2, 2] * self.ybar_z - beta
+            ct[:, r, 2] = (U[:, 2, 2] * self.ybar_z - beta) if self.axial else beta * hz
             for i in self.others:
                 m = th[:, L.matrix[i]].reshape(W, 3, 3).copy()
-                m[:, :2] *= h[:, None, None]
+                m[:, :self.rows] *= h[:, None, None]
                 Mt[:, i] = m
                 o = th[:, L.offset[i]]
                 ct[:, i, 0], ct[:, i, 1] = o[:, 0] * h, o[:, 1] * h
-                ct[:, i, 2] = m[:, 2] @ self.xbar[i] - beta - o[:, 2]
+                ct[:, i, 2] = (m[:, 2] @ self.xbar[i] - beta - o[:, 2]) if self.axial else o[:, 2] * h
             K = U @ self.V
             good = np.all(np.isfinite(K), axis=(1, 2)) & np.isfinite(h) & (h > 0)
             K[~good] = np.eye(3)

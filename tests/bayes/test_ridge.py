@@ -20,7 +20,7 @@ def cross(request):
     return read_array(request.config.rootpath / "data" / "cross4-demo.toml")
 
 
-def _planar(array, n, drift=0.0, seed=2):
+def _planar(array, n, drift=0.0, seed=2, planar=True):
     s = simulate(array, n=n, noise_nT=1.0, attitudes="planar", seed=seed, drift_nT=drift)
     x = s.recording.stacked(array.names)
     free = not drift
@@ -29,7 +29,8 @@ def _planar(array, n, drift=0.0, seed=2):
     normal = planar_normal(x, array.ref_index, np.ones(n), 1.0)
     centre = (s.truth.offsets + 20.0, s.truth.matrices)
     ex = ExactModel(x, F, array.ref_index, centre, free,
-                    (array.field.total(), array.field.sd_nT), pri, planar_normal=normal)
+                    (array.field.total(), array.field.sd_nT), pri,
+                    planar_normal=normal if planar else None)
     th = ex.pack(s.truth.offsets, s.truth.matrices, np.ones(4), array.field.total())
     return s, ex, th, normal
 
@@ -51,8 +52,10 @@ def test_planar_moments_equal_epoch_by_epoch(cross, drift):
     np.testing.assert_allclose(fast, naive, rtol=1e-8, atol=1e-3)
 
 
-def test_ridge_map_and_jacobian_exact(cross):
-    _, ex, th, _ = _planar(cross, 150)
+@pytest.mark.parametrize("planar", [True, False])
+def test_ridge_map_and_jacobian_exact(cross, planar):
+    """Planar: the axial ridge's coordinates; sphere model: the scale-with-F ridge's."""
+    _, ex, th, _ = _planar(cross, 150, planar=planar)
     rm = RidgeModel(ex, th)
     rng = np.random.default_rng(1)
     pts = th + rng.normal(0, 1, (3, ex.ndim)) * np.where(np.abs(th) > 10, 30.0, 3e-3)
