@@ -19,7 +19,7 @@ from bayescal.bayes.conflict import resolve_priors
 from bayescal.bayes.exact import ExactModel
 from bayescal.bayes.importance import importance_sample
 from bayescal.bayes.marginal import MarginalModel
-from bayescal.bayes.model import ArrayModel
+from bayescal.bayes.model import ArrayModel, epoch_residuals
 from bayescal.bayes.ridge import RidgeModel, planar_normal
 from bayescal.bayes.ridge import fit as ridge_fit
 from bayescal.bayes.ridge import importance as ridge_importance
@@ -135,26 +135,46 @@ def _per_draw_residuals(model, x, F, off, M, sig, positions, mask, field=None):
     return tmi, trms, floor
 
 
+SEED_EPOCHS = 20_000   # epochs of the seed's fits (the exact model's moments use all)
+
+
+def _subsample(n, k=SEED_EPOCHS):
+    """Indices of at most k of n epochs, evenly spread."""
+    return np.arange(n) if n <= k else np.linspace(0, n - 1, k).astype(int)
+
+
 def _centred(x, F, ref, start, free, fprior, priors, robust, iters=4):
     """Robust weights, centre calibration and Laplace fit of the collapsed marginal.
 
     The moments are re-centred at each estimate (the collapsed model is exact to
     second order about its centre). Returns a dict: ``mm`` (MarginalModel about
     the final centre), ``phi_map``, ``cov``, ``off``, ``M``, ``sig``, ``Fc``, ``weights``.
+    Beyond ``SEED_EPOCHS`` epochs the first re-centrings use an even subsample and
+    the last two (and the robust weights) every epoch: the cost of the moments is
+    paid twice, not ``iters + 1`` times.
     """
     off, M = start.offsets, start.matrices
     sig = np.maximum(start.noise, 1e-6 * fprior[0])
     Fc = fprior[0] if free else float(np.mean(F))
-    weights = np.ones(len(x))
-    base = ArrayModel(x, F, ref, (off, M), free, fprior, priors, mean_weights=1 / sig**2)
+    sub = _subsample(len(x))
+    xs, Fs = (x, F) if len(sub) == len(x) else (x[sub], F[sub])
+    weights = np.ones(len(xs))
+    base = ArrayModel(xs, Fs, ref, (off, M), free, fprior, priors, mean_weights=1 / sig**2)
     last = None
     for it in range(iters + 1):
         final = it == iters
         try:
-            if robust and it < iters - 1:
+            fresh = it == iters - 1 and len(xs) < len(x)
+            if fresh:    # from here on, every epoch
+                weights = (robust_weights(*epoch_residuals(x, F, free, off, M, sig, Fc))
+                           if robust else np.ones(len(x)))
+                base = ArrayModel(x, F, ref, (off, M), free, fprior, priors,
+                                  epoch_weights=weights, mean_weights=1 / sig**2)
+            elif robust and it < iters - 1:
                 e2, dof = base.epoch_residuals(off, M, sig, Fc)
                 weights = robust_weights(e2, dof)
-            base = base.recentred(off, M, epoch_weights=weights, mean_weights=1 / sig**2)
+            if not fresh:
+                base = base.recentred(off, M, epoch_weights=weights, mean_weights=1 / sig**2)
             mm = MarginalModel(base)
             phi0 = np.concatenate([np.log(sig), [Fc] if free else []])
             phi_map, cov = laplace(mm.log_prob, phi0, (np.sqrt(np.diag(last["cov"])) if final
@@ -170,6 +190,8 @@ def _centred(x, F, ref, start, free, fprior, priors, robust, iters=4):
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):
             if last is None:
                 raise
+            if len(last["weights"]) != len(x):   # the subsample's: every epoch counts
+                last = dict(last, weights=np.ones(len(x)))
             return last   # the last estimate that held (a later re-centring ran off)
         if final:   # the moments about the final estimate; the centre is where they were taken
             return {"mm": mm, "phi_map": phi_map, "cov": cov, "off": off, "M": M, "sig": sig,
@@ -472,8 +494,9 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
     names, ref = array.names, array.ref_index
     free = f_source != "F_ref"
     fprior = (array.field.total(), array.field.sd_nT)
-    if robust:
-        ls_r = calibrate_ls(x, F, ref, names, loss="soft_l1")
+    if robust:   # a seed: at most SEED_EPOCHS epochs, evenly spread (the moments use all)
+        sub = _subsample(len(x))
+        ls_r = calibrate_ls(x[sub], F[sub], ref, names, loss="soft_l1")
         ls = ls_r if np.all(np.isfinite(ls_r.noise)) else ls
     # the sensor type (from the data when the array file gives none) and priors widened
     # where the seed conflicts with them (bayescal.bayes.conflict)

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ArrayModel", "Layout"]
+__all__ = ["ArrayModel", "Layout", "epoch_residuals"]
 
 _IU = np.triu_indices(3)
 
@@ -318,18 +318,32 @@ class ArrayModel:
 
     # ----------------------------------------------------------------- per epoch
     def epoch_residuals(self, offsets, matrices, noise, field=None):
-        """Standardised squared residual of every epoch (N,), ~chi2 with ``dof`` under the model.
+        """Standardised squared residual of every epoch (N,); see :func:`epoch_residuals`."""
+        return epoch_residuals(self._x, self._F, self.free_field, offsets, matrices, noise, field)
 
-        Returns
-        -------
-        e2 : ndarray (N,)
-        dof : int
-        """
-        x = self._x
-        b = np.einsum("sab,nsb->nsa", matrices, x - offsets[None])
-        w = 1.0 / np.asarray(noise) ** 2
-        bw = np.einsum("s,nsa->na", w, b) / w.sum()
-        rel = np.einsum("s,ns->n", w, np.sum((b - bw[:, None]) ** 2, axis=2))
-        F = self._F if (field is None or not self.free_field) else np.full(len(x), field)
-        rad = (np.linalg.norm(bw, axis=1) - F) ** 2 * w.sum()
-        return rel + rad, 3 * (self.S - 1) + 1
+
+def epoch_residuals(x, F, free_field, offsets, matrices, noise, field=None):
+    """Standardised squared residual of every epoch (N,), ~chi2 with ``dof`` under the model.
+
+    Parameters
+    ----------
+    x : ndarray (N, S, 3)
+        Raw readings.
+    F : ndarray (N,)
+        Total field per epoch (used unless the field is free and ``field`` given).
+    free_field : bool
+    offsets, matrices, noise : the calibration (S, 3), (S, 3, 3), (S,).
+    field : float, optional
+
+    Returns
+    -------
+    e2 : ndarray (N,)
+    dof : int
+    """
+    b = np.einsum("sab,nsb->nsa", matrices, x - offsets[None])
+    w = 1.0 / np.asarray(noise) ** 2
+    bw = np.einsum("s,nsa->na", w, b) / w.sum()
+    rel = np.einsum("s,ns->n", w, np.sum((b - bw[:, None]) ** 2, axis=2))
+    F = F if (field is None or not free_field) else np.full(len(x), field)
+    rad = (np.linalg.norm(bw, axis=1) - F) ** 2 * w.sum()
+    return rel + rad, 3 * (x.shape[1] - 1) + 1

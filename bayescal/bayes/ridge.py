@@ -188,7 +188,8 @@ class RidgeModel:
                 Mt[:, i] = m
                 o = th[:, L.offset[i]]
                 ct[:, i, 0], ct[:, i, 1] = o[:, 0] * h, o[:, 1] * h
-                ct[:, i, 2] = (m[:, 2] @ self.xbar[i] - beta - o[:, 2]) if self.axial else o[:, 2] * h
+                ct[:, i, 2] = ((m[:, 2] @ self.xbar[i] - beta - o[:, 2]) if self.axial
+                               else o[:, 2] * h)
             K = U @ self.V
             good = np.all(np.isfinite(K), axis=(1, 2)) & np.isfinite(h) & (h > 0)
             K[~good] = np.eye(3)
