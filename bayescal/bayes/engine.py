@@ -101,36 +101,49 @@ def _phi_scale(mm, sig):
 def _per_draw_residuals(model, x, F, off, M, sig, positions, mask, field=None):
     """Calibrated total-field RMS per sensor, tensor RMS and its noise floor, per draw.
 
-    Computed on a fixed subsample of the calibration recording's epochs (at most
-    2000) so the cost does not grow with the recording. ``field`` (D,) is each
-    draw's own total field when it is sampled: a draw's matrices scale with its
-    field, so its total-field residual is taken against that field, not against
-    the fixed site value (which would add |F_draw - F_site|, ~ the prior sd).
+    The total field is taken on a fixed subsample of the calibration recording's
+    epochs (at most 2000), from quadratic forms of the centred readings (``|b|^2
+    = y^T M^T M y + 2 e^T M y + |e|^2``, one matrix product per sensor); the
+    tensor, linear in the readings, from their mean and covariance over every
+    kept epoch. ``field`` (D,) is each draw's own total field when it is sampled:
+    a draw's matrices scale with its field, so its total-field residual is taken
+    against that field, not against the fixed site value (which would add
+    |F_draw - F_site|, ~ the prior sd).
     """
-    idx = np.flatnonzero(mask)
-    if len(idx) > 2000:
-        idx = idx[np.linspace(0, len(idx) - 1, 2000).astype(int)]
+    keep = np.flatnonzero(mask)
+    idx = keep if len(keep) <= 2000 else keep[np.linspace(0, len(keep) - 1, 2000).astype(int)]
     xs, Fs = x[idx], F[idx]
-    D = off.shape[0]
-    tmi = np.empty((D, model.S))
+    D, S = off.shape[0], model.S
+    xbar = x[keep].mean(axis=0)                                   # (S, 3)
+    y = xs - xbar[None]
+    tmi = np.empty((D, S))
+    iu = np.triu_indices(3)
+    mult = np.where(iu[0] == iu[1], 1.0, 2.0)
+    e = np.einsum("dsab,dsb->dsa", M, xbar[None] - off)          # M (xbar - O)
+    for i in range(S):
+        # [yy, y, 1] (n, 10) @ [M^T M, 2 M^T e, |e|^2] (10, D): |b|^2 in one product
+        Y = np.hstack([y[:, i, iu[0]] * y[:, i, iu[1]] * mult, y[:, i], np.ones((len(y), 1))])
+        Pq = np.hstack([np.einsum("dba,dbc->dac", M[:, i], M[:, i])[:, iu[0], iu[1]],
+                        2.0 * np.einsum("dba,db->da", M[:, i], e[:, i]),
+                        np.sum(e[:, i] ** 2, axis=1)[:, None]])
+        for d0 in range(0, D, 2000):
+            sl = slice(d0, min(D, d0 + 2000))
+            r = np.sqrt(np.maximum(Y @ Pq[sl].T, 0.0))
+            r -= Fs[:, None] if field is None else field[None, sl]
+            tmi[sl, i] = np.sqrt(np.mean(r * r, axis=0))
     trms = np.full(D, np.nan)
     floor = np.full(D, np.nan)
     op, _ = tensor_operator_or_none(positions)
-    n = len(xs)
-    xs_t = np.ascontiguousarray(xs.transpose(1, 0, 2))     # (S, n, 3)
-    step = max(1, 200_000 // max(1, n * model.S))    # draws per batch (bounded memory)
-    for d0 in range(0, D, step):
-        sl = slice(d0, min(D, d0 + step))
-        Md = M[sl]
-        # b[d, s, n] = M[d, s] (x[n, s] - O[d, s]), as batched matrix products
-        b = xs_t[None] @ Md.transpose(0, 1, 3, 2) - np.einsum("dsab,dsb->dsa", Md,
-                                                              off[sl])[:, :, None, :]
-        Fd = Fs[None, None] if field is None else field[sl, None, None]
-        tmi[sl] = np.sqrt(np.mean((np.sqrt(np.sum(b * b, axis=3)) - Fd) ** 2, axis=2))
-        if op is not None:
-            g6 = b.transpose(0, 2, 1, 3).reshape(b.shape[0], n, -1) @ op.matrix6.T
-            trms[sl] = np.sqrt(np.mean(g6**2, axis=(1, 2)))
     if op is not None:
+        # g_n = A vec(x_n) - k: mean |g|^2 = tr(A C A^T) + |A xbar - k|^2 over the kept epochs
+        m6 = op.matrix6.reshape(6, S, 3)
+        A = np.einsum("tsa,dsab->dtsb", m6, M).reshape(D, 6, 3 * S)
+        xk = x[keep].reshape(len(keep), -1)
+        C = np.cov(xk.T, bias=True)
+        k = np.einsum("tsa,dsa->dt", m6, np.einsum("dsab,dsb->dsa", M, off))
+        mean_g = A @ xbar.reshape(-1) - k
+        ms = np.einsum("dti,ij,dtj->d", A, C, A) + np.sum(mean_g**2, axis=1)
+        trms = np.sqrt(ms / 6.0)
         floor = op.noise_floor(sig)
     return tmi, trms, floor
 
