@@ -302,25 +302,11 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
         return res, imp, "psis"
     if rf is not None:
         return _ridge_mcmc(rf, exact, pnames, seed, opts, t0), imp, "mcmc"
-    if path != "mcmc" and imp.ok and imp.ess >= opts["ess_min"]:
-        n_out = 4 * (min(4000, len(imp.theta)) // 4)
-        idx = imp.resample(n_out, rng)
-        th = imp.theta[idx].reshape(4, n_out // 4, -1)
-        draws, extra = _expand_exact(exact, th)
-        rhat, ess_b, ess_t, mrel = _diagnostics(draws)
-        res = SamplerResult(
-            draws=draws, log_prob=imp.log_p[idx].reshape(4, -1), converged=True,
-            rhat_max=float(np.nanmax(rhat)), ess_bulk_min=min(imp.ess, float(np.nanmin(ess_b))),
-            ess_tail_min=min(imp.ess, float(np.nanmin(ess_t))),
-            mcse_rel_max=float(max(np.nanmax(mrel), 1.0 / np.sqrt(imp.ess))), tau_max=1.0,
-            steps=0, burn=0, thin=1, acceptance=float("nan"),
-            seconds=time.perf_counter() - t0, worst=pnames[int(np.nanargmax(rhat))],
-            extra=extra)
-        return res, imp, "psis"
     nd = exact.ndim
     nw = opts.get("nwalkers") or max(64, 2 * nd + 2)
     nw += nw % 2
-    good = np.isfinite(imp.log_p)
+    # (a planar model's draws are not the collapsed ones: those have no beta)
+    good = np.isfinite(imp.log_p) & (imp.theta.shape[1] == nd)
     if imp.ess >= 2 * nd and good.sum() >= nw:
         mean, tcov = imp.moments()
         p0 = imp.theta[imp.resample(nw, rng, replace=False)]
