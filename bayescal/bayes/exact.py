@@ -51,7 +51,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bayescal.bayes.model import Layout
+from bayescal.bayes.model import CentredModel, Layout
 
 __all__ = ["ExactModel"]
 
@@ -66,7 +66,7 @@ def _singular_guard(M):
     return bad[..., None, None] * np.eye(3)
 
 
-class ExactModel:
+class ExactModel(CentredModel):
     """Exact log posterior of the full parameter vector, vectorised over walkers.
 
     Parameters
@@ -154,28 +154,6 @@ class ExactModel:
         self._f = f
 
     # ----------------------------------------------------------------- geometry
-    def _u(self, x):
-        """Centre-calibrated reference (n, 3) and the epoch vectors u (n, 3S + 1)."""
-        xh = np.einsum("sab,nsb->nsa", self.Mc, x - self.Oc[None]) / self.F0
-        xr = xh[:, self.ref]
-        parts = [xr] + [xh[:, i] - xr for i in self.others] + [np.ones((len(x), 1))]
-        return xr, np.hstack(parts)
-
-    def _H(self, off, M):
-        """Maps H_i (W, S, 3, d) with ``b_ik / F0 = xh_ref,k + H_i u_k`` exactly."""
-        W = M.shape[0]
-        H = np.zeros((W, self.S, 3, self.dim))
-        Eh = np.einsum("wsab,sbc->wsac", M, self.Mc_inv)
-        c = np.einsum("wsab,wsb->wsa", M, self.Oc[None] - off) / self.F0
-        eye = np.eye(3)
-        for i in range(self.S):
-            H[:, i, :, :3] = Eh[:, i] - eye
-            if i != self.ref:
-                j = 3 + 3 * self.others.index(i)
-                H[:, i, :, j:j + 3] = Eh[:, i]
-            H[:, i, :, -1] = c[:, i]
-        return H
-
     # ----------------------------------------------------------------- parameters
     def unpack(self, theta):
         """Offsets (W, S, 3) nT, matrices (W, S, 3, 3), noise sds (W, S) nT, field (W,)."""
@@ -247,25 +225,13 @@ class ExactModel:
     # ----------------------------------------------------------------- densities
     def log_prior(self, off, M, sig, F):
         """Log prior density in the sampled parameterisation (up to a constant)."""
-        lp = np.zeros(M.shape[0])
-        eye = np.eye(3)
-        for i, p in enumerate(self.priors):
-            lp -= 0.5 * np.sum((off[:, i] / p.offset_sd_nT) ** 2, axis=1)
-            sd_d, sd_o = p.entry_sd()
-            dm = M[:, i] - eye
-            diag = np.einsum("wii->wi", dm)
-            lp -= 0.5 * np.sum(diag**2, axis=1) / sd_d**2
-            lp -= 0.5 * (np.sum(dm**2, axis=(1, 2)) - np.sum(diag**2, axis=1)) / sd_o**2
-            z = (np.log(sig[:, i]) - np.log(p.noise_median_nT)) / p.noise_log_sd
-            lp -= 0.5 * z**2
+        lp = super().log_prior(off, M, sig, F)
         # the reference's diagonal is sampled as logs: Jacobian d M_jj / d log M_jj; the
         # offsets as c_i = M_i O_i: Jacobian |d O_i / d c_i| = 1 / det M_i
         lp += np.sum(np.log(np.einsum("wii->wi", M[:, self.ref])), axis=1)
         lp -= np.sum(np.log(np.abs(np.linalg.det(M))), axis=1)
-        if self.free_field:
-            lp -= 0.5 * ((F - self.field_prior[0]) / self.field_prior[1]) ** 2
-            if self.planar:   # beta uniform on (-F, F), as the sphere's axial cosine
-                lp -= np.log(F)
+        if self.free_field and self.planar:   # beta uniform on (-F, F), as the axial cosine
+            lp -= np.log(F)
         return lp
 
     def _norm(self, s, Wt, F, fh=None):

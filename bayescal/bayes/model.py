@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ArrayModel", "Layout", "epoch_residuals"]
+__all__ = ["ArrayModel", "CentredModel", "Layout", "epoch_residuals"]
 
 _IU = np.triu_indices(3)
 
@@ -70,7 +70,54 @@ class Layout:
         self.ndim = k
 
 
-class ArrayModel:
+class CentredModel:
+    """What the array models share: the centre-calibrated epoch vectors, the maps, the prior.
+
+    Subclasses set ``S``, ``ref``, ``F0``, ``Oc``, ``Mc``, ``Mc_inv``, ``others``,
+    ``dim``, ``priors``, ``free_field`` and ``field_prior``.
+    """
+
+    def _u(self, x):
+        """Centre-calibrated reference (n, 3) and the epoch vectors u (n, 3S + 1)."""
+        xh = np.einsum("sab,nsb->nsa", self.Mc, x - self.Oc[None]) / self.F0
+        xr = xh[:, self.ref]
+        parts = [xr] + [xh[:, i] - xr for i in self.others] + [np.ones((len(x), 1))]
+        return xr, np.hstack(parts)
+
+    def _H(self, off, M):
+        """Maps H_i (W, S, 3, 3S+1): ``b_ik / F0 = xh_ref,k + H_i u_k``."""
+        W = M.shape[0]
+        H = np.zeros((W, self.S, 3, self.dim))
+        Eh = np.einsum("wsab,sbc->wsac", M, self.Mc_inv)
+        c = np.einsum("wsab,wsb->wsa", M, self.Oc[None] - off) / self.F0
+        eye = np.eye(3)
+        for i in range(self.S):
+            H[:, i, :, :3] = Eh[:, i] - eye
+            if i != self.ref:
+                j = 3 + 3 * self.others.index(i)
+                H[:, i, :, j:j + 3] = Eh[:, i]
+            H[:, i, :, -1] = c[:, i]
+        return H
+
+    def log_prior(self, off, M, sig, F):
+        """Log prior density (up to a constant), per walker."""
+        lp = np.zeros(M.shape[0])
+        eye = np.eye(3)
+        for i, p in enumerate(self.priors):
+            lp -= 0.5 * np.sum((off[:, i] / p.offset_sd_nT) ** 2, axis=1)
+            sd_d, sd_o = p.entry_sd()
+            dm = M[:, i] - eye
+            diag = np.einsum("wii->wi", dm)
+            lp -= 0.5 * np.sum(diag**2, axis=1) / sd_d**2
+            lp -= 0.5 * (np.sum(dm**2, axis=(1, 2)) - np.sum(diag**2, axis=1)) / sd_o**2
+            z = (np.log(sig[:, i]) - np.log(p.noise_median_nT)) / p.noise_log_sd
+            lp -= 0.5 * z**2
+        if self.free_field:
+            lp -= 0.5 * ((F - self.field_prior[0]) / self.field_prior[1]) ** 2
+        return lp
+
+
+class ArrayModel(CentredModel):
     """Log-posterior of an array calibration, from moments of the data.
 
     The moments are taken about a centre calibration (the seed), in which every
@@ -158,13 +205,6 @@ class ArrayModel:
                           self.epoch_weights if epoch_weights is None else epoch_weights,
                           self.a if mean_weights is None else mean_weights)
 
-    def _u(self, x):
-        """Centre-calibrated reference (n, 3) and the epoch vectors u (n, 3S + 1)."""
-        xh = np.einsum("sab,nsb->nsa", self.Mc, x - self.Oc[None]) / self.F0
-        xr = xh[:, self.ref]
-        parts = [xr] + [xh[:, i] - xr for i in self.others] + [np.ones((len(x), 1))]
-        return xr, np.hstack(parts)
-
     # ----------------------------------------------------------------- unpacking
     def unpack(self, theta):
         """Offsets (W, S, 3) nT, matrices (W, S, 3, 3), noise sd (W, S) nT, field (W,)."""
@@ -194,39 +234,7 @@ class ArrayModel:
             th[L.field] = self.F0 if field is None else field
         return th
 
-    def _H(self, off, M):
-        """Maps H_i (W, S, 3, 3S+1): ``b_ik / F0 = xh_ref,k + H_i u_k``."""
-        W = M.shape[0]
-        H = np.zeros((W, self.S, 3, self.dim))
-        Eh = np.einsum("wsab,sbc->wsac", M, self.Mc_inv)
-        c = np.einsum("wsab,wsb->wsa", M, self.Oc[None] - off) / self.F0
-        eye = np.eye(3)
-        for i in range(self.S):
-            H[:, i, :, :3] = Eh[:, i] - eye
-            if i != self.ref:
-                j = 3 + 3 * self.others.index(i)
-                H[:, i, :, j:j + 3] = Eh[:, i]
-            H[:, i, :, -1] = c[:, i]
-        return H
-
     # ----------------------------------------------------------------- densities
-    def log_prior(self, off, M, sig, F):
-        """Log prior density (up to a constant), per walker."""
-        lp = np.zeros(M.shape[0])
-        eye = np.eye(3)
-        for i, p in enumerate(self.priors):
-            lp -= 0.5 * np.sum((off[:, i] / p.offset_sd_nT) ** 2, axis=1)
-            sd_d, sd_o = p.entry_sd()
-            dm = M[:, i] - eye
-            diag = np.einsum("wii->wi", dm)
-            lp -= 0.5 * np.sum(diag**2, axis=1) / sd_d**2
-            lp -= 0.5 * (np.sum(dm**2, axis=(1, 2)) - np.sum(diag**2, axis=1)) / sd_o**2
-            z = (np.log(sig[:, i]) - np.log(p.noise_median_nT)) / p.noise_log_sd
-            lp -= 0.5 * z**2
-        if self.layout.free_field:
-            lp -= 0.5 * ((F - self.field_prior[0]) / self.field_prior[1]) ** 2
-        return lp
-
     def log_likelihood(self, off, M, sig, F):
         """Log likelihood (up to a constant) from the moments, per walker."""
         N = self.N
