@@ -20,7 +20,7 @@ from bayescal.bayes.exact import ExactModel
 from bayescal.bayes.importance import importance_sample
 from bayescal.bayes.marginal import MarginalModel
 from bayescal.bayes.model import ArrayModel, epoch_residuals
-from bayescal.bayes.ridge import RidgeModel, planar_normal
+from bayescal.bayes.ridge import RidgeModel, planar_normal, planar_seed
 from bayescal.bayes.ridge import fit as ridge_fit
 from bayescal.bayes.ridge import importance as ridge_importance
 from bayescal.bayes.sampler import (
@@ -368,22 +368,50 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
 
 
 def _ridge_fit(model, exact, imp, mm, phi_map):
-    """The Laplace fit in ridge coordinates, started from the collapsed draws' best."""
+    """The Laplace fit in ridge coordinates, from the best of three starts.
+
+    The collapsed draws' best, the collapsed centre, and on a planar turn the
+    circles' geometric seed (:func:`bayescal.bayes.ridge.planar_seed`).
+    """
+    S, F0 = exact.S, exact.F0
     good = np.isfinite(imp.log_p) & np.all(np.isfinite(imp.theta), axis=1)
+    cov = imp.moments()[1] if good.any() else None
+    sig = np.clip(np.exp(phi_map[:S]), 1e-6 * F0, 0.1 * F0)
+    Fv = phi_map[S] if exact.free_field else F0
+    starts = [(exact.Oc, exact.Mc, sig, Fv)]
     if good.any():
-        start = imp.theta[int(np.argmax(np.where(good, imp.log_p, -np.inf)))]
-        cov = imp.moments()[1]
-    else:
-        sig = np.exp(phi_map[:exact.S])
-        Fv = phi_map[exact.S] if exact.free_field else exact.F0
-        start = exact.pack(exact.Oc, exact.Mc, sig, Fv)
-        cov = np.diag(np.maximum(1e-6, 1e-4 * np.abs(start)) ** 2)
+        starts.append(exact.unpack(imp.theta[int(np.argmax(np.where(good, imp.log_p, -np.inf)))]
+                                   [None]))
     if model.planar:
-        off, M, sig, Fv = exact.unpack(start[None])
-        start = model.pack(off, M, sig, Fv)[0]
+        # the seed's raw readings with the reference first, as planar_seed takes them
+        order = [model.ref, *model.others]
+        o, Ms, sg = planar_seed(model._x[:, order], model.epoch_weights, Fv)
+        back = np.argsort(order)
+        starts.append((o[back], Ms[back], np.maximum(sg[back], 1e-6 * F0), Fv))
+    cands = [model.pack(*(np.asarray(v, float).reshape(-1) if k == 3 else v
+                          for k, v in enumerate(st)))
+             for st in starts]
+    cands = [c[0] if c.ndim == 2 else c for c in cands]
+    rm = None
+    best, best_lp = None, -np.inf
+    for c in cands:
+        with np.errstate(all="ignore"):
+            r = RidgeModel(model, c)
+            lp = r.log_prob(r.from_exact(c[None]))[0]
+        if lp > best_lp:
+            best, best_lp, rm = c, lp, r
+    if rm is None:
+        raise ValueError("no start of the ridge fit is inside the support")
+    if cov is None or cov.shape[0] != model.ndim - model.planar or not np.all(np.isfinite(cov)):
+        cov = np.diag(np.maximum(1e-6, 1e-4 * np.abs(best[:exact.ndim])) ** 2)
+    if model.planar:
         cov = np.pad(cov, ((0, 1), (0, 1)))
         cov[-1, -1] = float(np.mean(sig)) ** 2
-    return ridge_fit(RidgeModel(model, start), start, cov)
+    with np.errstate(all="ignore"):
+        rf = ridge_fit(rm, best, cov)
+        if not np.isfinite(rf.log_prob(rf.z_mode[None])[0]):
+            raise ValueError("the ridge fit left the support")
+    return rf
 
 
 def _ridge_mcmc(rf, exact, pnames, seed, opts, t0):

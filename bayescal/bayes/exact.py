@@ -203,9 +203,11 @@ class ExactModel(CentredModel):
             th[:, L.lognoise[i]] = np.log(sig[:, i])
         if L.free_field:
             th[:, L.field] = self.F0 if field is None else np.asarray(field, float).reshape(-1)
-        if self.planar:
-            th[:, -1] = (self.mean_axis_field(off, M, sig) if beta is None
-                         else np.asarray(beta, float).reshape(-1))
+        if self.planar:   # (inside the support |beta| < F)
+            b = (self.mean_axis_field(off, M, sig) if beta is None
+                 else np.asarray(beta, float).reshape(-1))
+            Fw = th[:, L.field] if L.free_field else self.F0
+            th[:, -1] = np.clip(b, -0.999 * Fw, 0.999 * Fw)
         return th[0] if single else th
 
     def axis(self, M):
