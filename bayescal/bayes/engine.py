@@ -378,7 +378,9 @@ def _ridge_fit(model, exact, imp, mm, phi_map):
     cov = imp.moments()[1] if good.any() else None
     sig = np.clip(np.exp(phi_map[:S]), 1e-6 * F0, 0.1 * F0)
     Fv = phi_map[S] if exact.free_field else F0
-    starts = [(exact.Oc, exact.Mc, sig, Fv)]
+    eye = np.repeat(np.eye(3)[None], S, axis=0)
+    starts = [(exact.Oc, exact.Mc, sig, Fv),       # and the prior's centre, always inside
+              (np.zeros((S, 3)), eye, np.array([p.noise_median_nT for p in exact.priors]), Fv)]
     if good.any():
         starts.append(exact.unpack(imp.theta[int(np.argmax(np.where(good, imp.log_p, -np.inf)))]
                                    [None]))
@@ -573,7 +575,7 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
     off, M = c["off"], c["M"]
     rng = np.random.default_rng(seed)
     exact = ExactModel(x, F, ref, (off, M), free, fprior, priors, epoch_weights=weights)
-    normal = planar_normal(x, ref, weights, c["sig"][ref])
+    normal = planar_normal(x, ref, weights)
     model = exact if normal is None else ExactModel(x, F, ref, (off, M), free, fprior, priors,
                                                     epoch_weights=weights, planar_normal=normal)
     pnames = ([f"log_noise[{s}]" for s in names] + (["field"] if free else [])

@@ -365,22 +365,36 @@ def fit(ridge, start, cov, rounds=8):
     return rf
 
 
-def planar_normal(x, ref, weights, noise_ref, k=3.0):
+def planar_normal(x, ref, weights, max_corr=0.5):
     """The reference's raw plane normal when the attitudes turn about one axis, else None.
 
-    Planar when the reference's raw readings spread along their least-variance
-    direction by no more than ``k`` times its noise sd (a turntable, a ship, a
-    car: the field's component along the turning axis does not change).
+    On a turn about one axis (a turntable, a ship, a car) every sensor's raw
+    readings lie in a plane; across it they vary by their own noise only, so the
+    sensors' out-of-plane components are uncorrelated. Any tilt moves them
+    together. Planar when the out-of-plane spread is small against the circle
+    (< 10 %) and its correlation between the reference and every other sensor is
+    below ``max_corr`` in magnitude (noise knows no sensor's calibration, so no
+    noise estimate is needed).
     """
     w = np.asarray(weights, float)
     w = w / w.sum()
-    xr = x[:, ref]
-    d = xr - w @ xr
-    ev, vec = np.linalg.eigh((d * w[:, None]).T @ d)
-    if not ev[0] <= (k * float(noise_ref)) ** 2:
+    proj = []
+    n_ref = None
+    for i in [ref] + [k for k in range(x.shape[1]) if k != ref]:
+        d = x[:, i] - w @ x[:, i]
+        ev, vec = np.linalg.eigh((d * w[:, None]).T @ d)
+        if not ev[0] < 0.01 * (ev[1] + ev[2]):
+            return None
+        if n_ref is None:
+            n_ref = vec[:, 0]
+        proj.append(d @ vec[:, 0])
+    p = np.array(proj)
+    c = (p * w) @ p.T
+    sd = np.sqrt(np.diag(c))
+    corr = c[0, 1:] / (sd[0] * sd[1:])
+    if len(corr) and not np.max(np.abs(corr)) < max_corr:
         return None
-    n = vec[:, 0]
-    return n if n[2] >= 0 else -n
+    return n_ref if n_ref[2] >= 0 else -n_ref
 
 
 def importance(rf, n, rng, df=30.0, ess_min=0.0, n_max=None):

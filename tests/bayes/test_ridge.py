@@ -26,7 +26,7 @@ def _planar(array, n, drift=0.0, seed=2, planar=True):
     free = not drift
     F = np.full(n, array.field.total()) if free else s.recording.f_ref
     pri = [priors_for("fluxgate")] * len(array.names)
-    normal = planar_normal(x, array.ref_index, np.ones(n), 1.0)
+    normal = planar_normal(x, array.ref_index, np.ones(n))
     centre = (s.truth.offsets + 20.0, s.truth.matrices)
     ex = ExactModel(x, F, array.ref_index, centre, free,
                     (array.field.total(), array.field.sd_nT), pri,
@@ -39,7 +39,13 @@ def test_planar_detected_only_on_a_planar_turn(cross):
     _, _, _, normal = _planar(cross, 200)
     assert normal is not None and abs(normal[2]) > 0.99
     t = simulate(cross, n=200, noise_nT=1.0, attitudes="tilt30", tilt_deg=10.0, seed=2)
-    assert planar_normal(t.recording.stacked(cross.names), 0, np.ones(200), 1.0) is None
+    assert planar_normal(t.recording.stacked(cross.names), 0, np.ones(200)) is None
+    # a MEMS-sized noise (300 nT) on a planar turn is still planar: the sensors' noise is
+    # independent, a tilt moves them together
+    m = simulate(cross, n=200, noise_nT=300.0, attitudes="planar", seed=2)
+    assert planar_normal(m.recording.stacked(cross.names), 0, np.ones(200)) is not None
+    t = simulate(cross, n=200, noise_nT=300.0, attitudes="tilt30", tilt_deg=3.0, seed=2)
+    assert planar_normal(t.recording.stacked(cross.names), 0, np.ones(200)) is None
 
 
 @pytest.mark.parametrize("drift", [0.0, 30.0])
