@@ -284,7 +284,7 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
             imp.collapsed = imp_c
             if path != "mcmc" and imp.ok and imp.ess >= opts["ess_min"]:
                 use_collapsed = True
-        exact = model
+        exact = model if rf is None else rf.ridge.exact   # (recentred: the same density)
     if use_collapsed:
         n_out = 4 * (min(4000, len(imp.theta)) // 4)
         idx = imp.resample(n_out, rng)
@@ -394,26 +394,45 @@ def _ridge_fit(model, exact, imp, mm, phi_map):
                           for k, v in enumerate(st)))
              for st in starts]
     cands = [c[0] if c.ndim == 2 else c for c in cands]
-    rm = None
-    best, best_lp = None, -np.inf
-    for c in cands:
+    best, best_lp, k_best = None, -np.inf, -1
+    for k, c in enumerate(cands):
         with np.errstate(all="ignore"):
             r = RidgeModel(model, c)
             lp = r.log_prob(r.from_exact(c[None]))[0]
         if lp > best_lp:
-            best, best_lp, rm = c, lp, r
-    if rm is None:
+            best, best_lp, k_best = c, lp, k
+    if best is None:
         raise ValueError("no start of the ridge fit is inside the support")
+    if k_best != 0:   # the moments about the start (far from a poor centre they round badly)
+        o, Mb, _, _ = model.unpack(best[None])
+        model = model.recentred(o[0], Mb[0])
     if cov is None or cov.shape[0] != model.ndim - model.planar or not np.all(np.isfinite(cov)):
         cov = np.diag(np.maximum(1e-6, 1e-4 * np.abs(best[:exact.ndim])) ** 2)
     if model.planar:
         cov = np.pad(cov, ((0, 1), (0, 1)))
         cov[-1, -1] = float(np.mean(sig)) ** 2
     with np.errstate(all="ignore"):
-        rf = ridge_fit(rm, best, cov)
+        rf = ridge_fit(RidgeModel(model, best), best, cov)
+        mode = rf.ridge.to_exact(rf.theta(rf.z_mode[None]))[0]
+        o, Mb, _, _ = model.unpack(mode)
+        if np.all(np.isfinite(o)) and np.all(np.isfinite(Mb)):
+            # once more with the moments about the mode: the Hessian's rounding is the mode's
+            model = model.recentred(o[0], Mb[0])
+            rf2 = ridge_fit(RidgeModel(model, mode[0]), mode[0], _exact_cov(rf))
+            if np.isfinite(rf2.log_prob(rf2.z_mode[None])[0]):
+                rf = rf2
         if not np.isfinite(rf.log_prob(rf.z_mode[None])[0]):
             raise ValueError("the ridge fit left the support")
     return rf
+
+
+def _exact_cov(rf):
+    """The ridge fit's covariance in exact-model coordinates (the map's Jacobian at the mode)."""
+    n = len(rf.z_mode)
+    z = rf.z_mode
+    th = rf.ridge.to_exact(rf.theta(np.vstack([z + 1e-4 * np.eye(n), z - 1e-4 * np.eye(n)])))[0]
+    J = (th[:n] - th[n:]).T / 2e-4           # d theta / d z
+    return J @ rf.cov_z @ J.T
 
 
 def _ridge_mcmc(rf, exact, pnames, seed, opts, t0):

@@ -154,6 +154,12 @@ class ExactModel(CentredModel):
         self._f = f
 
     # ----------------------------------------------------------------- geometry
+    def recentred(self, offsets, matrices):
+        """The same posterior with its moments about another centre (rounding only changes)."""
+        return ExactModel(self._x, self._F, self.ref, (offsets, matrices), self.free_field,
+                          self.field_prior, self.priors, epoch_weights=self.epoch_weights,
+                          planar_normal=self.normal if self.planar else None)
+
     # ----------------------------------------------------------------- parameters
     def unpack(self, theta):
         """Offsets (W, S, 3) nT, matrices (W, S, 3, 3), noise sds (W, S) nT, field (W,)."""
