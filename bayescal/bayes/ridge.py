@@ -24,7 +24,14 @@ Q R`` back to the upper-triangular convention, has the Jacobian of two Cholesky
 maps, ``prod U_jj^(4-j) / R_jj^(4-j)``). The density is the exact model's
 (:meth:`log_prob` = ``exact.log_prob(to_exact(theta')) + log J``), so nothing
 is approximated; only the ridge is straight, and a Laplace fit about its mode
-(:func:`fit`) is a proposal that PSIS can check.
+(:func:`fit`) is a proposal that PSIS can check (:func:`importance`).
+
+The exact model sampled on a planar turn is the planar field model of
+:class:`~bayescal.bayes.exact.ExactModel` (``planar_normal``; chosen by
+:func:`planar_normal`); its extra parameter, the field's axial component, is
+kept in ridge coordinates as its difference from the calibrated mean. Off a
+planar turn (the sphere's field model) the coordinates straighten the
+scale-with-F ridge instead: every row and offset divided by ``h = F / F0``.
 """
 
 from __future__ import annotations
