@@ -41,6 +41,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 import bayescal.bayes.engine as bayes  # noqa: E402
+import bayescal.bayes.ridgepath as ridgepath  # noqa: E402
 from bayescal.io.arrayfile import read_array  # noqa: E402
 from bayescal.pipeline import calibrate, single_thread_blas  # noqa: E402
 from bayescal.simulate import simulate  # noqa: E402
@@ -69,14 +70,14 @@ def run(sim, array, seed, path):
 
         return orig(counted, x_map, cov, names, **kw)
 
-    bayes.run_until_converged = wrapped
+    bayes.run_until_converged = ridgepath.run_until_converged = wrapped
     try:
         t0 = time.perf_counter()
         cal, _ = calibrate(sim.recording, array, method="bayes", seed=seed, max_seconds=300,
                            path=path)
         box["seconds"] = time.perf_counter() - t0
     finally:
-        bayes.run_until_converged = orig
+        bayes.run_until_converged = ridgepath.run_until_converged = orig
     box["cal"] = cal
     return box
 

@@ -20,9 +20,9 @@ from bayescal.bayes.exact import ExactModel
 from bayescal.bayes.importance import importance_sample
 from bayescal.bayes.marginal import MarginalModel
 from bayescal.bayes.model import ArrayModel, epoch_residuals
-from bayescal.bayes.ridge import RidgeModel, planar_normal, planar_seed
-from bayescal.bayes.ridge import fit as ridge_fit
 from bayescal.bayes.ridge import importance as ridge_importance
+from bayescal.bayes.ridge import planar_normal
+from bayescal.bayes.ridgepath import ridge_mcmc, ridge_start_fit
 from bayescal.bayes.sampler import (
     LaplaceProposal,
     SamplerResult,
@@ -274,7 +274,7 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
         # the ridge coordinates (bayescal.bayes.ridge): the Laplace fit of the exact posterior
         # there, checked by PSIS; emcee in them when the check fails
         try:
-            rf = _ridge_fit(model, exact, imp, mm, phi_map)
+            rf = ridge_start_fit(model, exact, imp, phi_map)
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):
             rf = None
         if rf is not None:
@@ -301,7 +301,7 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
             extra=extra)
         return res, imp, "psis"
     if rf is not None:
-        return _ridge_mcmc(rf, exact, pnames, seed, opts, t0), imp, "mcmc"
+        return ridge_mcmc(rf, exact, pnames, seed, opts, t0, _expand_exact), imp, "mcmc"
     nd = exact.ndim
     nw = opts.get("nwalkers") or max(64, 2 * nd + 2)
     nw += nw % 2
@@ -365,105 +365,6 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
         res.extra = _expand_exact(exact, res.phi[:, ::k])[1]
     res.seconds = time.perf_counter() - t0
     return res, imp, "mcmc"
-
-
-def _ridge_fit(model, exact, imp, mm, phi_map):
-    """The Laplace fit in ridge coordinates, from the best of three starts.
-
-    The collapsed draws' best, the collapsed centre, and on a planar turn the
-    circles' geometric seed (:func:`bayescal.bayes.ridge.planar_seed`).
-    """
-    S, F0 = exact.S, exact.F0
-    good = np.isfinite(imp.log_p) & np.all(np.isfinite(imp.theta), axis=1)
-    cov = imp.moments()[1] if good.any() else None
-    sig = np.clip(np.exp(phi_map[:S]), 1e-6 * F0, 0.1 * F0)
-    Fv = phi_map[S] if exact.free_field else F0
-    eye = np.repeat(np.eye(3)[None], S, axis=0)
-    starts = [(exact.Oc, exact.Mc, sig, Fv),       # and the prior's centre, always inside
-              (np.zeros((S, 3)), eye, np.array([p.noise_median_nT for p in exact.priors]), Fv)]
-    if good.any():
-        starts.append(exact.unpack(imp.theta[int(np.argmax(np.where(good, imp.log_p, -np.inf)))]
-                                   [None]))
-    if model.planar:
-        # the seed's raw readings with the reference first, as planar_seed takes them
-        order = [model.ref, *model.others]
-        o, Ms, sg = planar_seed(model._x[:, order], model.epoch_weights, Fv)
-        back = np.argsort(order)
-        starts.append((o[back], Ms[back], np.maximum(sg[back], 1e-6 * F0), Fv))
-    cands = [model.pack(*(np.asarray(v, float).reshape(-1) if k == 3 else v
-                          for k, v in enumerate(st)))
-             for st in starts]
-    cands = [c[0] if c.ndim == 2 else c for c in cands]
-    best, best_lp, k_best = None, -np.inf, -1
-    for k, c in enumerate(cands):
-        with np.errstate(all="ignore"):
-            r = RidgeModel(model, c)
-            lp = r.log_prob(r.from_exact(c[None]))[0]
-        if lp > best_lp:
-            best, best_lp, k_best = c, lp, k
-    if best is None:
-        raise ValueError("no start of the ridge fit is inside the support")
-    if k_best != 0:   # the moments about the start (far from a poor centre they round badly)
-        o, Mb, _, _ = model.unpack(best[None])
-        model = model.recentred(o[0], Mb[0])
-    if cov is None or cov.shape[0] != model.ndim - model.planar or not np.all(np.isfinite(cov)):
-        cov = np.diag(np.maximum(1e-6, 1e-4 * np.abs(best[:exact.ndim])) ** 2)
-    if model.planar:
-        cov = np.pad(cov, ((0, 1), (0, 1)))
-        cov[-1, -1] = float(np.mean(sig)) ** 2
-    with np.errstate(all="ignore"):
-        rf = ridge_fit(RidgeModel(model, best), best, cov)
-        mode = rf.ridge.to_exact(rf.theta(rf.z_mode[None]))[0]
-        o, Mb, _, _ = model.unpack(mode)
-        if np.all(np.isfinite(o)) and np.all(np.isfinite(Mb)):
-            # once more with the moments about the mode: the Hessian's rounding is the mode's
-            model = model.recentred(o[0], Mb[0])
-            rf2 = ridge_fit(RidgeModel(model, mode[0]), mode[0], _exact_cov(rf))
-            if np.isfinite(rf2.log_prob(rf2.z_mode[None])[0]):
-                rf = rf2
-        if not np.isfinite(rf.log_prob(rf.z_mode[None])[0]):
-            raise ValueError("the ridge fit left the support")
-    return rf
-
-
-def _exact_cov(rf):
-    """The ridge fit's covariance in exact-model coordinates (the map's Jacobian at the mode)."""
-    n = len(rf.z_mode)
-    z = rf.z_mode
-    th = rf.ridge.to_exact(rf.theta(np.vstack([z + 1e-4 * np.eye(n), z - 1e-4 * np.eye(n)])))[0]
-    J = (th[:n] - th[n:]).T / 2e-4           # d theta / d z
-    return J @ rf.cov_z @ J.T
-
-
-def _ridge_mcmc(rf, exact, pnames, seed, opts, t0):
-    """Emcee in the whitened ridge coordinates, a Student-t independence move from the fit."""
-    import time
-
-    import emcee
-
-    nd = len(rf.z_mode)
-
-    def expand(z):
-        th = rf.ridge.to_exact(rf.theta(z.reshape(-1, nd)))[0]
-        return _expand_exact(exact, th.reshape((*z.shape[:2], nd)))
-
-    nw = opts.get("nwalkers") or max(64, 2 * nd + 2)
-    nw += nw % 2
-    moves = [(emcee.moves.MHMove(LaplaceProposal(rf.z_mode, rf.cov_z, df=30.0, inflate=1.1)),
-              0.5), (emcee.moves.DEMove(), 0.3), (emcee.moves.StretchMove(), 0.2)]
-    res = run_until_converged(rf.log_prob, rf.z_mode, rf.cov_z, pnames, seed=seed, nwalkers=nw,
-                              max_steps=opts["max_steps"],
-                              max_seconds=max(1.0, opts["max_seconds"]
-                                              - (time.perf_counter() - t0)),
-                              rhat_max=opts["rhat_max"], ess_min=opts["ess_min"],
-                              progress=opts["progress"], max_kept=125, expand=expand, moves=moves)
-    C, D = res.draws.shape[:2]
-    k = int(np.ceil(C * D / 4000))
-    if k > 1:   # R-hat and ESS were judged on all kept draws; report at most ~4000
-        res.draws, res.log_prob = res.draws[:, ::k], res.log_prob[:, ::k]
-        res.extra = expand(res.phi[:, ::k])[1]
-    res.seconds = time.perf_counter() - t0
-    return res
 
 
 def _hdi(a, prob=0.9):
