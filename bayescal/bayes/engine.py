@@ -279,8 +279,12 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
             rf = None
         if rf is not None:
             imp_c = imp
-            imp, _ = ridge_importance(rf, n_importance, rng, ess_min=opts["ess_min"],
-                                      n_max=10 * n_importance)
+            for df in (30.0, 8.0):   # light tails first; heavier ones (many parameters, few
+                # epochs) when the first fails: each is checked by PSIS on its own draws
+                imp, _ = ridge_importance(rf, n_importance, rng, df=df, ess_min=opts["ess_min"],
+                                          n_max=10 * n_importance)
+                if path == "mcmc" or (imp.ok and imp.ess >= opts["ess_min"]):
+                    break
             imp.collapsed = imp_c
             if path != "mcmc" and imp.ok and imp.ess >= opts["ess_min"]:
                 use_collapsed = True
