@@ -281,8 +281,8 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
             imp_c = imp
             for df in (30.0, 8.0):   # light tails first; heavier ones (many parameters, few
                 # epochs) when the first fails: each is checked by PSIS on its own draws
-                imp, _ = ridge_importance(rf, n_importance, rng, df=df, ess_min=opts["ess_min"],
-                                          n_max=10 * n_importance)
+                imp, zdraws = ridge_importance(rf, n_importance, rng, df=df,
+                                               ess_min=opts["ess_min"], n_max=10 * n_importance)
                 if path == "mcmc" or (imp.ok and imp.ess >= opts["ess_min"]):
                     break
             imp.collapsed = imp_c
@@ -305,7 +305,12 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
             extra=extra)
         return res, imp, "psis"
     if rf is not None:
-        return ridge_mcmc(rf, exact, pnames, seed, opts, t0, _expand_exact), imp, "mcmc"
+        # the walkers start from the weighted draws (dispersed as the posterior, not a ball)
+        nw = opts.get("nwalkers") or max(64, 2 * exact.ndim + 2)
+        nw += nw % 2
+        fin = np.isfinite(imp.log_p)
+        p0 = zdraws[imp.resample(nw, rng, replace=False)] if fin.sum() >= nw else None
+        return ridge_mcmc(rf, exact, pnames, seed, opts, t0, _expand_exact, p0=p0), imp, "mcmc"
     nd = exact.ndim
     nw = opts.get("nwalkers") or max(64, 2 * nd + 2)
     nw += nw % 2

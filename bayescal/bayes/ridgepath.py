@@ -84,7 +84,7 @@ def _exact_cov(rf):
     return J @ rf.cov_z @ J.T
 
 
-def ridge_mcmc(rf, exact, pnames, seed, opts, t0, expand_exact):
+def ridge_mcmc(rf, exact, pnames, seed, opts, t0, expand_exact, p0=None):
     """Emcee in the whitened ridge coordinates, a Student-t independence move from the fit."""
     import time
 
@@ -105,7 +105,8 @@ def ridge_mcmc(rf, exact, pnames, seed, opts, t0, expand_exact):
                               max_seconds=max(1.0, opts["max_seconds"]
                                               - (time.perf_counter() - t0)),
                               rhat_max=opts["rhat_max"], ess_min=opts["ess_min"],
-                              progress=opts["progress"], max_kept=125, expand=expand, moves=moves)
+                              progress=opts["progress"], max_kept=125, expand=expand, moves=moves,
+                              p0=p0)
     C, D = res.draws.shape[:2]
     k = int(np.ceil(C * D / 4000))
     if k > 1:   # R-hat and ESS were judged on all kept draws; report at most ~4000
