@@ -16,7 +16,7 @@ from bayescal.bayes.sampler import LaplaceProposal, run_until_converged
 __all__ = ["ridge_mcmc", "ridge_start_fit"]
 
 
-def ridge_start_fit(model, exact, imp, phi_map):
+def ridge_start_fit(model, exact, imp, phi_map, rounds=10):
     """The Laplace fit in ridge coordinates, from the best of three starts.
 
     The collapsed draws' best, the collapsed centre, and on a planar turn the
@@ -62,14 +62,22 @@ def ridge_start_fit(model, exact, imp, phi_map):
         cov[-1, -1] = float(np.mean(sig)) ** 2
     with np.errstate(all="ignore"):
         rf = fit(RidgeModel(model, best), best, cov)
-        mode = rf.ridge.to_exact(rf.theta(rf.z_mode[None]))[0]
-        o, Mb, _, _ = model.unpack(mode)
-        if np.all(np.isfinite(o)) and np.all(np.isfinite(Mb)):
-            # once more with the moments about the mode: the Hessian's rounding is the mode's
+        lp = rf.log_prob(rf.z_mode[None])[0]
+        for _ in range(rounds):
+            # again with the moments about the mode (the Hessian's rounding is the mode's),
+            # until the mode stops moving
+            mode = rf.ridge.to_exact(rf.theta(rf.z_mode[None]))[0]
+            o, Mb, _, _ = model.unpack(mode)
+            if not (np.all(np.isfinite(o)) and np.all(np.isfinite(Mb))):
+                break
             model = model.recentred(o[0], Mb[0])
             rf2 = fit(RidgeModel(model, mode[0]), mode[0], _exact_cov(rf))
-            if np.isfinite(rf2.log_prob(rf2.z_mode[None])[0]):
-                rf = rf2
+            lp2 = rf2.log_prob(rf2.z_mode[None])[0]
+            if not np.isfinite(lp2):
+                break
+            rf, gain, lp = rf2, lp2 - lp, lp2
+            if gain < 0.5:
+                break
         if not np.isfinite(rf.log_prob(rf.z_mode[None])[0]):
             raise ValueError("the ridge fit left the support")
     return rf
