@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bayescal.bayes.priors import SENSOR_TYPES, as_dict, priors_for
+from bayescal.bayes.ridge import planar_normal, plane_noise
 from bayescal.calib.identify import fisher_information, parameter_names, prior_sd_vector
 
 __all__ = ["THRESHOLD_SD", "PriorResolution", "choose_sensor_type", "determined_offsets",
@@ -286,6 +287,11 @@ def resolve_priors(array, ls, x, F, threshold=THRESHOLD_SD):
     narrowest = min(priors_for(t, overrides, path).offset_sd_nT for t in SENSOR_TYPES)
     det = determined_offsets(x, F, ls, ref, DETERMINED_RATIO * narrowest)
     spread = np.linalg.norm(np.asarray(x, float), axis=2).std(axis=0)
+    noise = np.asarray(ls.noise, float).copy()
+    if planar_normal(np.asarray(x, float), ref, np.ones(len(x))) is not None:
+        # on a planar turn the ellipsoid overfits its free axis and its noise is far too
+        # small; across the plane the readings vary by their noise alone
+        noise = np.fmax(noise, plane_noise(np.asarray(x, float)))
     priors, chosen, conflicts, warns = [], {}, [], []
     for i, s in enumerate(array.sensors):
         given = getattr(s, "sensor_type_given", True)
@@ -293,14 +299,14 @@ def resolve_priors(array, ls, x, F, threshold=THRESHOLD_SD):
             t = s.sensor_type
             chosen[s.name] = {"sensor_type": t, "source": "array file"}
         else:
-            t, scores = choose_sensor_type(ls.offsets[i], float(ls.noise[i]), det[i], overrides,
+            t, scores = choose_sensor_type(ls.offsets[i], float(noise[i]), det[i], overrides,
                                            float(spread[i]))
             chosen[s.name] = {"sensor_type": t, "source": "data",
                               "log_density": {k: round(v, 2) for k, v in scores.items()},
                               "raw_spread_nT": round(float(spread[i]), 1),
                               "offsets_used": ["xyz"[a] for a in range(3) if det[i, a]]}
         p = priors_for(t, overrides, path)
-        cs = prior_conflicts(s.name, ls.offsets[i], ls.matrices[i], float(ls.noise[i]), p,
+        cs = prior_conflicts(s.name, ls.offsets[i], ls.matrices[i], float(noise[i]), p,
                              det[i], i == ref, threshold)
         diag = [c for c in cs if c["kind"] == "matrix diagonal"]
         if len(diag) == 3:

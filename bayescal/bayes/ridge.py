@@ -42,7 +42,15 @@ import numpy as np
 
 from bayescal.bayes.sampler import _curvature_corrected, _grad, _hessian
 
-__all__ = ["RidgeFit", "RidgeModel", "fit"]
+__all__ = [
+    "RidgeFit",
+    "RidgeModel",
+    "fit",
+    "importance",
+    "planar_normal",
+    "planar_seed",
+    "plane_noise",
+]
 
 _IU = np.triu_indices(3)
 _REF_DIAG = np.array([0, 3, 5])
@@ -402,6 +410,15 @@ def planar_normal(x, ref, weights, max_corr=0.5):
     if len(corr) and not np.max(np.abs(corr)) < max_corr:
         return None
     return n_ref if n_ref[2] >= 0 else -n_ref
+
+
+def plane_noise(x):
+    """Each sensor's rms scatter across its readings' plane (S,): its noise on a planar turn."""
+    out = []
+    for i in range(x.shape[1]):
+        d = x[:, i] - x[:, i].mean(axis=0)
+        out.append(np.sqrt(max(np.linalg.eigvalsh(d.T @ d / len(d))[0], 0.0)))
+    return np.array(out)
 
 
 def importance(rf, n, rng, df=30.0, ess_min=0.0, n_max=None):
