@@ -7,7 +7,8 @@ Measures, in one run on this machine (4-sensor cross, full sphere, 1 nT):
    when k-hat allows), 10,000 and 100,000 epochs: total ``calibrate`` time,
    the path taken, k-hat, convergence. Goal: a few seconds.
 2. Full path (``path="mcmc"``: emcee on the exact posterior of every
-   parameter, :class:`bayescal.bayes.exact.ExactModel`), 10,000 and 100,000
+   parameter, :class:`bayescal.bayes.exact.ExactModel`, in the whitened ridge
+   coordinates of :mod:`bayescal.bayes.ridge`), 10,000 and 100,000
    epochs: total and sampling time, R-hat, ESS, the number of log-posterior
    evaluations (walker rows) the converged run made. Goals: converged in
    <= 60 s at 10,000; 100,000 in <= 1.5x the time of 10,000.
