@@ -7,7 +7,8 @@ Measures, in one run on this machine (4-sensor cross, full sphere, 1 nT):
    when k-hat allows), 10,000 and 100,000 epochs: total ``calibrate`` time,
    the path taken, k-hat, convergence. Goal: a few seconds.
 2. Full path (``path="mcmc"``: emcee on the exact posterior of every
-   parameter, :class:`bayescal.bayes.exact.ExactModel`), 10,000 and 100,000
+   parameter, :class:`bayescal.bayes.exact.ExactModel`, in the whitened ridge
+   coordinates of :mod:`bayescal.bayes.ridge`), 10,000 and 100,000
    epochs: total and sampling time, R-hat, ESS, the number of log-posterior
    evaluations (walker rows) the converged run made. Goals: converged in
    <= 60 s at 10,000; 100,000 in <= 1.5x the time of 10,000.
@@ -41,6 +42,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 import bayescal.bayes.engine as bayes  # noqa: E402
+import bayescal.bayes.ridgepath as ridgepath  # noqa: E402
 from bayescal.io.arrayfile import read_array  # noqa: E402
 from bayescal.pipeline import calibrate, single_thread_blas  # noqa: E402
 from bayescal.simulate import simulate  # noqa: E402
@@ -55,7 +57,9 @@ def run(sim, array, seed, path):
     orig = bayes.run_until_converged
 
     def wrapped(log_prob, x_map, cov, names, **kw):
-        box["model"] = log_prob.__self__
+        owner = log_prob.__self__
+        # emcee runs in the ridge coordinates (bayescal.bayes.ridge): the model is their exact one
+        box["model"] = owner.ridge.exact if hasattr(owner, "ridge") else owner
 
         def counted(p):
             t = time.perf_counter()
@@ -67,14 +71,14 @@ def run(sim, array, seed, path):
 
         return orig(counted, x_map, cov, names, **kw)
 
-    bayes.run_until_converged = wrapped
+    bayes.run_until_converged = ridgepath.run_until_converged = wrapped
     try:
         t0 = time.perf_counter()
         cal, _ = calibrate(sim.recording, array, method="bayes", seed=seed, max_seconds=300,
                            path=path)
         box["seconds"] = time.perf_counter() - t0
     finally:
-        bayes.run_until_converged = orig
+        bayes.run_until_converged = ridgepath.run_until_converged = orig
     box["cal"] = cal
     return box
 

@@ -298,6 +298,9 @@ def check_and_correct(post, x, F, array, sample, seed=0, replicates=1, force=Fal
         # a model with more terms
         return post, {"checked": False,
                       "reason": f"the chosen model '{chosen_model}' is not the seed paper's"}, []
+    if post.diagnostics.get("field_model") == "planar":
+        return post, {"checked": False,
+                      "reason": "a planar turn: its field model is the turn's"}, []
     if not post.diagnostics.get("converged", True):
         # an unconverged posterior is reported as such; a replicate would not converge either
         return post, {"checked": False, "reason": "the posterior did not converge"}, []

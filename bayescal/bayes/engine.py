@@ -20,7 +20,10 @@ from bayescal.bayes.exact import ExactModel
 from bayescal.bayes.importance import importance_sample
 from bayescal.bayes.mapseed import map_seed
 from bayescal.bayes.marginal import MarginalModel
-from bayescal.bayes.model import ArrayModel
+from bayescal.bayes.model import ArrayModel, epoch_residuals
+from bayescal.bayes.ridge import importance as ridge_importance
+from bayescal.bayes.ridge import planar_normal
+from bayescal.bayes.ridgepath import ridge_mcmc, ridge_start_fit
 from bayescal.bayes.sampler import (
     LaplaceProposal,
     SamplerResult,
@@ -116,38 +119,59 @@ def _phi_scale(mm, sig):
 def _per_draw_residuals(model, x, F, off, M, sig, positions, mask, field=None):
     """Calibrated total-field RMS per sensor, tensor RMS and its noise floor, per draw.
 
-    Computed on a fixed subsample of the calibration recording's epochs (at most
-    2000) so the cost does not grow with the recording. ``field`` (D,) is each
-    draw's own total field when it is sampled: a draw's matrices scale with its
-    field, so its total-field residual is taken against that field, not against
-    the fixed site value (which would add |F_draw - F_site|, ~ the prior sd).
+    The total field is taken on a fixed subsample of the calibration recording's
+    epochs (at most 2000), from quadratic forms of the centred readings (``|b|^2
+    = y^T M^T M y + 2 e^T M y + |e|^2``, one matrix product per sensor); the
+    tensor, linear in the readings, from their mean and covariance over every
+    kept epoch. ``field`` (D,) is each draw's own total field when it is sampled:
+    a draw's matrices scale with its field, so its total-field residual is taken
+    against that field, not against the fixed site value (which would add
+    |F_draw - F_site|, ~ the prior sd).
     """
-    idx = np.flatnonzero(mask)
-    if len(idx) > 2000:
-        idx = idx[np.linspace(0, len(idx) - 1, 2000).astype(int)]
+    keep = np.flatnonzero(mask)
+    idx = keep if len(keep) <= 2000 else keep[np.linspace(0, len(keep) - 1, 2000).astype(int)]
     xs, Fs = x[idx], F[idx]
-    D = off.shape[0]
-    tmi = np.empty((D, model.S))
+    D, S = off.shape[0], model.S
+    xbar = x[keep].mean(axis=0)                                   # (S, 3)
+    y = xs - xbar[None]
+    tmi = np.empty((D, S))
+    iu = np.triu_indices(3)
+    mult = np.where(iu[0] == iu[1], 1.0, 2.0)
+    e = np.einsum("dsab,dsb->dsa", M, xbar[None] - off)          # M (xbar - O)
+    for i in range(S):
+        # [yy, y, 1] (n, 10) @ [M^T M, 2 M^T e, |e|^2] (10, D): |b|^2 in one product
+        Y = np.hstack([y[:, i, iu[0]] * y[:, i, iu[1]] * mult, y[:, i], np.ones((len(y), 1))])
+        Pq = np.hstack([np.einsum("dba,dbc->dac", M[:, i], M[:, i])[:, iu[0], iu[1]],
+                        2.0 * np.einsum("dba,db->da", M[:, i], e[:, i]),
+                        np.sum(e[:, i] ** 2, axis=1)[:, None]])
+        for d0 in range(0, D, 2000):
+            sl = slice(d0, min(D, d0 + 2000))
+            r = np.sqrt(np.maximum(Y @ Pq[sl].T, 0.0))
+            r -= Fs[:, None] if field is None else field[None, sl]
+            tmi[sl, i] = np.sqrt(np.mean(r * r, axis=0))
     trms = np.full(D, np.nan)
     floor = np.full(D, np.nan)
     op, _ = tensor_operator_or_none(positions)
-    n = len(xs)
-    xs_t = np.ascontiguousarray(xs.transpose(1, 0, 2))     # (S, n, 3)
-    step = max(1, 200_000 // max(1, n * model.S))    # draws per batch (bounded memory)
-    for d0 in range(0, D, step):
-        sl = slice(d0, min(D, d0 + step))
-        Md = M[sl]
-        # b[d, s, n] = M[d, s] (x[n, s] - O[d, s]), as batched matrix products
-        b = xs_t[None] @ Md.transpose(0, 1, 3, 2) - np.einsum("dsab,dsb->dsa", Md,
-                                                              off[sl])[:, :, None, :]
-        Fd = Fs[None, None] if field is None else field[sl, None, None]
-        tmi[sl] = np.sqrt(np.mean((np.sqrt(np.sum(b * b, axis=3)) - Fd) ** 2, axis=2))
-        if op is not None:
-            g6 = b.transpose(0, 2, 1, 3).reshape(b.shape[0], n, -1) @ op.matrix6.T
-            trms[sl] = np.sqrt(np.mean(g6**2, axis=(1, 2)))
     if op is not None:
+        # g_n = A vec(x_n) - k: mean |g|^2 = tr(A C A^T) + |A xbar - k|^2 over the kept epochs
+        m6 = op.matrix6.reshape(6, S, 3)
+        A = np.einsum("tsa,dsab->dtsb", m6, M).reshape(D, 6, 3 * S)
+        xk = x[keep].reshape(len(keep), -1)
+        C = np.cov(xk.T, bias=True)
+        k = np.einsum("tsa,dsa->dt", m6, np.einsum("dsab,dsb->dsa", M, off))
+        mean_g = A @ xbar.reshape(-1) - k
+        ms = np.einsum("dti,ij,dtj->d", A, C, A) + np.sum(mean_g**2, axis=1)
+        trms = np.sqrt(ms / 6.0)
         floor = op.noise_floor(sig)
     return tmi, trms, floor
+
+
+SEED_EPOCHS = 20_000   # epochs of the seed's fits (the exact model's moments use all)
+
+
+def _subsample(n, k=SEED_EPOCHS):
+    """Indices of at most k of n epochs, evenly spread."""
+    return np.arange(n) if n <= k else np.linspace(0, n - 1, k).astype(int)
 
 
 def _centred(x, F, ref, start, free, fprior, priors, robust, iters=4):
@@ -156,20 +180,32 @@ def _centred(x, F, ref, start, free, fprior, priors, robust, iters=4):
     The moments are re-centred at each estimate (the collapsed model is exact to
     second order about its centre). Returns a dict: ``mm`` (MarginalModel about
     the final centre), ``phi_map``, ``cov``, ``off``, ``M``, ``sig``, ``Fc``, ``weights``.
+    Beyond ``SEED_EPOCHS`` epochs the first re-centrings use an even subsample and
+    the last two (and the robust weights) every epoch: the cost of the moments is
+    paid twice, not ``iters + 1`` times.
     """
     off, M = start.offsets, start.matrices
     sig = np.maximum(start.noise, 1e-6 * fprior[0])
     Fc = fprior[0] if free else float(np.mean(F))
-    weights = np.ones(len(x))
-    base = ArrayModel(x, F, ref, (off, M), free, fprior, priors, mean_weights=1 / sig**2)
+    sub = _subsample(len(x))
+    xs, Fs = (x, F) if len(sub) == len(x) else (x[sub], F[sub])
+    weights = np.ones(len(xs))
+    base = ArrayModel(xs, Fs, ref, (off, M), free, fprior, priors, mean_weights=1 / sig**2)
     last = None
     for it in range(iters + 1):
         final = it == iters
         try:
-            if robust and it < iters - 1:
+            fresh = it == iters - 1 and len(xs) < len(x)
+            if fresh:    # from here on, every epoch
+                weights = (robust_weights(*epoch_residuals(x, F, free, off, M, sig, Fc))
+                           if robust else np.ones(len(x)))
+                base = ArrayModel(x, F, ref, (off, M), free, fprior, priors,
+                                  epoch_weights=weights, mean_weights=1 / sig**2)
+            elif robust and it < iters - 1:
                 e2, dof = base.epoch_residuals(off, M, sig, Fc)
                 weights = robust_weights(e2, dof)
-            base = base.recentred(off, M, epoch_weights=weights, mean_weights=1 / sig**2)
+            if not fresh:
+                base = base.recentred(off, M, epoch_weights=weights, mean_weights=1 / sig**2)
             mm = MarginalModel(base)
             phi0 = np.concatenate([np.log(sig), [Fc] if free else []])
             phi_map, cov = laplace(mm.log_prob, phi0, (np.sqrt(np.diag(last["cov"])) if final
@@ -185,6 +221,8 @@ def _centred(x, F, ref, start, free, fprior, priors, robust, iters=4):
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):
             if last is None:
                 raise
+            if len(last["weights"]) != len(x):   # the subsample's: every epoch counts
+                last = dict(last, weights=np.ones(len(x)))
             return last   # the last estimate that held (a later re-centring ran off)
         if final:   # the moments about the final estimate; the centre is where they were taken
             return {"mm": mm, "phi_map": phi_map, "cov": cov, "off": off, "M": M, "sig": sig,
@@ -220,8 +258,15 @@ def _regularised(cov):
     return np.outer(sd, sd) * ((v * np.maximum(w, 1e-9)) @ v.T)
 
 
-def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importance, opts):
+def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importance, opts,
+                    model=None):
     """PSIS-checked collapsed approximation, or emcee on the exact posterior.
+
+    ``model`` is the exact model sampled (``exact`` with the sphere's field model
+    checks the collapsed Gaussian; a planar turn's model, :mod:`bayescal.bayes.ridge`,
+    is never the collapsed one). When the collapsed check fails (or the model is
+    planar) the Laplace fit in ridge coordinates is checked by PSIS, and emcee runs in
+    those coordinates when that fails too.
 
     Returns (SamplerResult with ``extra = (offsets, matrices, noise, field)``,
     ImportanceResult, the path taken: ``"psis"`` or ``"mcmc"``).
@@ -231,6 +276,7 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
     import emcee
 
     t0 = time.perf_counter()
+    model = exact if model is None else model
     if mm is None:
         from bayescal.bayes.importance import ImportanceResult
 
@@ -239,7 +285,29 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
     else:
         imp = importance_sample(mm, exact, phi_map, cov, n=n_importance, rng=rng,
                                 ess_min=opts["ess_min"], n_max=10 * n_importance)
-    if path != "mcmc" and imp.ok and imp.ess >= opts["ess_min"]:
+    planar = getattr(model, "planar", False)
+    use_collapsed = path != "mcmc" and imp.ok and imp.ess >= opts["ess_min"] and not planar
+    rf = None
+    if not use_collapsed:
+        # the ridge coordinates (bayescal.bayes.ridge): the Laplace fit of the exact posterior
+        # there, checked by PSIS; emcee in them when the check fails
+        try:
+            rf = ridge_start_fit(model, exact, imp, phi_map)
+        except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+            rf = None
+        if rf is not None:
+            imp_c = imp
+            for df in (30.0, 8.0):   # light tails first; heavier ones (many parameters, few
+                # epochs) when the first fails: each is checked by PSIS on its own draws
+                imp, zdraws = ridge_importance(rf, n_importance, rng, df=df,
+                                               ess_min=opts["ess_min"], n_max=10 * n_importance)
+                if path == "mcmc" or (imp.ok and imp.ess >= opts["ess_min"]):
+                    break
+            imp.collapsed = imp_c
+            if path != "mcmc" and imp.ok and imp.ess >= opts["ess_min"]:
+                use_collapsed = True
+        exact = model if rf is None else rf.ridge.exact   # (recentred: the same density)
+    if use_collapsed:
         n_out = 4 * (min(4000, len(imp.theta)) // 4)
         idx = imp.resample(n_out, rng)
         th = imp.theta[idx].reshape(4, n_out // 4, -1)
@@ -254,10 +322,18 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
             seconds=time.perf_counter() - t0, worst=pnames[int(np.nanargmax(rhat))],
             extra=extra)
         return res, imp, "psis"
+    if rf is not None:
+        # the walkers start from the weighted draws (dispersed as the posterior, not a ball)
+        nw = opts.get("nwalkers") or max(64, 2 * exact.ndim + 2)
+        nw += nw % 2
+        fin = np.isfinite(imp.log_p)
+        p0 = zdraws[imp.resample(nw, rng, replace=False)] if fin.sum() >= nw else None
+        return ridge_mcmc(rf, exact, pnames, seed, opts, t0, _expand_exact, p0=p0), imp, "mcmc"
     nd = exact.ndim
     nw = opts.get("nwalkers") or max(64, 2 * nd + 2)
     nw += nw % 2
-    good = np.isfinite(imp.log_p)
+    # (a planar model's draws are not the collapsed ones: those have no beta)
+    good = np.isfinite(imp.log_p) & (imp.theta.shape[1] == nd)
     if imp.ess >= 2 * nd and good.sum() >= nw:
         mean, tcov = imp.moments()
         p0 = imp.theta[imp.resample(nw, rng, replace=False)]
@@ -403,8 +479,9 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
     names, ref = array.names, array.ref_index
     free = f_source != "F_ref"
     fprior = (array.field.total(), array.field.sd_nT)
-    if robust:
-        ls_r = calibrate_ls(x, F, ref, names, loss="soft_l1")
+    if robust:   # a seed: at most SEED_EPOCHS epochs, evenly spread (the moments use all)
+        sub = _subsample(len(x))
+        ls_r = calibrate_ls(x[sub], F[sub], ref, names, loss="soft_l1")
         ls = ls_r if np.all(np.isfinite(ls_r.noise)) else ls
     # the sensor type (from the data when the array file gives none) and priors widened
     # where the seed conflicts with them (bayescal.bayes.conflict)
@@ -474,6 +551,9 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
     off, M = c["off"], c["M"]
     rng = np.random.default_rng(seed)
     exact = ExactModel(x, F, ref, (off, M), free, fprior, priors, epoch_weights=weights)
+    normal = planar_normal(x, ref, weights)
+    model = exact if normal is None else ExactModel(x, F, ref, (off, M), free, fprior, priors,
+                                                    epoch_weights=weights, planar_normal=normal)
     pnames = ([f"log_noise[{s}]" for s in names] + (["field"] if free else [])
               + [f"offset[{s},{a}]" for s in names for a in "xyz"]
               + [f"matrix[{s},{r}{c}]" for s in names for r in "xyz" for c in "xyz"])
@@ -481,7 +561,7 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
                                      n_importance, dict(
                                          nwalkers=nwalkers, max_steps=max_steps,
                                          max_seconds=max_seconds, rhat_max=rhat_max,
-                                         ess_min=ess_min, progress=progress))
+                                         ess_min=ess_min, progress=progress), model=model)
     off, M, sig, Fd = res.extra
     C, Dr, _ = res.draws.shape
     der = derived_quantities(M)
@@ -514,6 +594,10 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
                                               else None),
         "psis_khat_threshold": round(imp.threshold, 3), "psis_ess": round(imp.ess, 1),
         "psis_draws": len(imp.theta),
+        "psis_proposal": "collapsed" if imp.collapsed is None else "ridge",
+        "psis_khat_collapsed": (None if imp.collapsed is None or not np.isfinite(imp.collapsed.khat)
+                                else round(imp.collapsed.khat, 3)),
+        "field_model": "planar" if model.planar else "sphere",
         "robust": {"enabled": bool(robust), "downweighted_epochs": n_down,
                    "student_t_nu": NU, "outlier_p": OUTLIER_P},
         "sensor_type_chosen": resolution.sensor_type_chosen,
