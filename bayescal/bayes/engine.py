@@ -18,7 +18,10 @@ from scipy import stats
 from bayescal.bayes.conflict import resolve_priors
 from bayescal.bayes.exact import ExactModel
 from bayescal.bayes.importance import importance_sample
-from bayescal.bayes.mapseed import map_seed
+from bayescal.bayes.mapseed import implausible_centre as _implausible_centre
+from bayescal.bayes.mapseed import implausible_seed as _implausible_seed
+from bayescal.bayes.mapseed import map_start as _map_start
+from bayescal.bayes.mapseed import prior_seed as _prior_seed
 from bayescal.bayes.marginal import MarginalModel
 from bayescal.bayes.model import ArrayModel, epoch_residuals
 from bayescal.bayes.ridge import importance as ridge_importance
@@ -64,48 +67,6 @@ def robust_weights(e2, dof, nu=NU, p=None, max_fraction=0.2):
     if np.sum(e2 > thr) > k:
         thr = max(thr, np.partition(e2, len(e2) - k - 1)[len(e2) - k - 1])
     return np.where(e2 > thr, np.minimum(1.0, (nu + dof) / (nu + e2)), 1.0)
-
-
-def _implausible_seed(ls, priors, k=10.0):
-    """True when a least-squares seed lies more than ``k`` prior sds from the prior's centre."""
-    if not (np.all(np.isfinite(ls.offsets)) and np.all(np.isfinite(ls.matrices))
-            and np.all(np.isfinite(ls.noise))):
-        return True
-    for i, p in enumerate(priors):
-        sd_d, sd_o = p.entry_sd()
-        dm = ls.matrices[i] - np.eye(3)
-        off_diag = dm - np.diag(np.diag(dm))
-        if (np.any(np.abs(ls.offsets[i]) > k * p.offset_sd_nT)
-                or np.any(np.abs(np.diag(dm)) > k * sd_d) or np.any(np.abs(off_diag) > k * sd_o)
-                or np.linalg.det(ls.matrices[i]) <= 0):
-            return True
-    return False
-
-
-def _implausible_centre(c, ls, priors, k=10.0):
-    """True when a collapsed fit's centre (``_centred``'s dict) is implausible under the prior."""
-    return _implausible_seed(type(ls)(c["off"], c["M"], c["M"], np.asarray(c["sig"], float)),
-                             priors, k)
-
-
-def _map_start(x, F, ref, priors, fprior, free):
-    """Each sensor's prior-regularised mode (:func:`bayescal.bayes.mapseed.map_seed`) or None."""
-    try:
-        with np.errstate(all="ignore"):
-            return map_seed(x, F, ref, priors, fprior, not free)
-    except (np.linalg.LinAlgError, ValueError, FloatingPointError):
-        return None
-
-
-def _prior_seed(ls, priors):
-    """A seed at the prior's centre (no offset, identity matrices), the noise kept if sane."""
-    S = len(priors)
-    eye = np.repeat(np.eye(3)[None], S, axis=0)
-    # an implausible fit's noise is no better than its offsets (a degenerate ellipsoid
-    # fits the readings that did not turn): never start below the prior's median
-    noise = np.array([max(n, p.noise_median_nT) if np.isfinite(n) and n > 0
-                      else p.noise_median_nT for n, p in zip(ls.noise, priors, strict=True)])
-    return type(ls)(np.zeros((S, 3)), eye.copy(), eye.copy(), noise)
 
 
 def _phi_scale(mm, sig):

@@ -23,7 +23,7 @@ from bayescal.bayes.terms import SensorData
 from bayescal.calib.misalignment import procrustes_rotation
 from bayescal.calib.twostage import LSResult
 
-__all__ = ["map_seed"]
+__all__ = ["implausible_centre", "implausible_seed", "map_seed", "map_start", "prior_seed"]
 
 
 def map_seed(x, F, ref, priors, field_prior, f_known, noise=None):
@@ -71,3 +71,45 @@ def map_seed(x, F, ref, priors, field_prior, f_known, noise=None):
         if i != ref:
             matrices[i] = procrustes_rotation(b[:, i], b[:, ref]) @ uppers[i]
     return LSResult(offsets, uppers, matrices, sig)
+
+
+def implausible_seed(ls, priors, k=10.0):
+    """True when a least-squares seed lies more than ``k`` prior sds from the prior's centre."""
+    if not (np.all(np.isfinite(ls.offsets)) and np.all(np.isfinite(ls.matrices))
+            and np.all(np.isfinite(ls.noise))):
+        return True
+    for i, p in enumerate(priors):
+        sd_d, sd_o = p.entry_sd()
+        dm = ls.matrices[i] - np.eye(3)
+        off_diag = dm - np.diag(np.diag(dm))
+        if (np.any(np.abs(ls.offsets[i]) > k * p.offset_sd_nT)
+                or np.any(np.abs(np.diag(dm)) > k * sd_d) or np.any(np.abs(off_diag) > k * sd_o)
+                or np.linalg.det(ls.matrices[i]) <= 0):
+            return True
+    return False
+
+
+def implausible_centre(c, ls, priors, k=10.0):
+    """True when a collapsed fit's centre (``_centred``'s dict) is implausible under the prior."""
+    return implausible_seed(type(ls)(c["off"], c["M"], c["M"], np.asarray(c["sig"], float)),
+                             priors, k)
+
+
+def map_start(x, F, ref, priors, fprior, free):
+    """Each sensor's prior-regularised mode (:func:`bayescal.bayes.mapseed.map_seed`) or None."""
+    try:
+        with np.errstate(all="ignore"):
+            return map_seed(x, F, ref, priors, fprior, not free)
+    except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+        return None
+
+
+def prior_seed(ls, priors):
+    """A seed at the prior's centre (no offset, identity matrices), the noise kept if sane."""
+    S = len(priors)
+    eye = np.repeat(np.eye(3)[None], S, axis=0)
+    # an implausible fit's noise is no better than its offsets (a degenerate ellipsoid
+    # fits the readings that did not turn): never start below the prior's median
+    noise = np.array([max(n, p.noise_median_nT) if np.isfinite(n) and n > 0
+                      else p.noise_median_nT for n, p in zip(ls.noise, priors, strict=True)])
+    return type(ls)(np.zeros((S, 3)), eye.copy(), eye.copy(), noise)
