@@ -50,6 +50,21 @@ HARDWARE_SEED = 123
 EPOCHS = 1500
 
 
+#: A one-sensor fluxgate array file (the tests of one-sensor calibrations).
+ONE_SENSOR_TOML = """name = "one"
+reference = "s1"
+sensor_type = "fluxgate"
+
+[field]
+total_nT = 50000.0
+sd_nT = 20.0
+
+[[sensors]]
+name = "s1"
+position_m = [0.0, 0.0, 0.0]
+"""
+
+
 def hardware(array, seed=HARDWARE_SEED, noise_nT=1.0):
     """One simulated build's sensor errors (drawn from the fluxgate prior)."""
     return draw_errors(len(array.sensors), array.ref_index, "fluxgate", noise_nT=noise_nT,

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 from bayes.test_selection import one_sensor
+from fabricate import ONE_SENSOR_TOML
 
 from bayescal.bayes.choose import chosen_correction
 from bayescal.io.arrayfile import read_array
@@ -10,18 +11,7 @@ from bayescal.io.recording import Recording
 from bayescal.pipeline import calibrate
 from bayescal.simulate import simulate
 
-ONE = """name = "one"
-reference = "s1"
-sensor_type = "fluxgate"
-
-[field]
-total_nT = 50000.0
-sd_nT = 20.0
-
-[[sensors]]
-name = "s1"
-position_m = [0.0, 0.0, 0.0]
-"""
+ONE = ONE_SENSOR_TOML
 NOISE = 2.0
 
 

@@ -198,13 +198,17 @@ def _label(key, idx, names):
     return f"{key} of {s}"
 
 
-def corrected_values(values, est):
+def corrected_values(values, est, extra_sd=None):
     """The draws moved back by the estimated bias and widened by its uncertainty.
 
     Parameters
     ----------
     values : dict of str to ndarray
     est : BiasEstimate
+
+    extra_sd : dict of str to ndarray, optional
+        Per quantity, a further uncertainty of the correction (nT or
+        dimensionless, as the quantity), added in quadrature to the spread.
 
     Returns
     -------
@@ -218,7 +222,12 @@ def corrected_values(values, est):
     for k, b in est.bias.items():
         v = np.asarray(values[k], float)
         m = v.mean(axis=0)
-        new = m - b + widen * (v - m)
+        f = widen
+        if extra_sd is not None and k in extra_sd:
+            sd = v.std(axis=0, ddof=1)
+            with np.errstate(all="ignore"):
+                f = np.sqrt(widen**2 + np.where(sd > 0, (extra_sd[k] / sd) ** 2, 0.0))
+        new = m - b + f * (v - m)
         if k == "noise_nT":
             new = np.maximum(new, 1e-12)
         out[k] = new
@@ -254,7 +263,8 @@ def _determined(values, diagnostics, array):
     return out
 
 
-def check_and_correct(post, x, F, array, sample, seed=0, replicates=1, force=False):
+def check_and_correct(post, x, F, array, sample, seed=0, replicates=1, force=False,
+                      iterations=3):
     """Run the bias check on a posterior and return it, corrected where the check calls for it.
 
     Parameters
@@ -271,6 +281,10 @@ def check_and_correct(post, x, F, array, sample, seed=0, replicates=1, force=Fal
     replicates : int
     force : bool
         Check even when the attitudes cover the sphere.
+    iterations : int
+        At most this many rounds when the bias is significant: each later
+        round re-estimates the bias at the corrected calibration (one replicate
+        each) until it changes by less than one posterior sd.
 
     Returns
     -------
@@ -318,16 +332,40 @@ def check_and_correct(post, x, F, array, sample, seed=0, replicates=1, force=Fal
     if not est.significant:
         return post, report, []
     values = corrected_values(q, est)
+    # the bias at the corrected calibration, not at the biased one: iterate to the point whose
+    # replicate comes back where the real calibration is (a few rounds; each one replicate)
+    det = _determined(q, post.diagnostics, array)
+    rounds, settled, last = 1, iterations <= 1, None
+    for _ in range(iterations - 1):
+        cur = {k: np.asarray(values[k], float).mean(axis=0)
+               for k in ("offset_nT", "matrix", "noise_nT")}
+        Fk = np.full(len(x), float(np.mean(values["field_total_nT"]))) if free else F
+        xr = replicate_readings(x, cur["offset_nT"], cur["matrix"], cur["noise_nT"], Fk, rng)
+        rep = sample(xr, seed + 100 + rounds).values
+        est_k = estimate_bias(values, [rep], array.names, free_field=free, determined=det)
+        last = {k: np.abs(est_k.bias[k] - est.bias[k]) for k in est.bias}
+        change = max(float(np.max(last[k] / np.where(sd > 0, sd, np.inf)))
+                     for k in est.bias for sd in [np.asarray(q[k], float).std(axis=0, ddof=1)])
+        est, rounds = est_k, rounds + 1
+        settled = change < 1.0
+        # not settled: what the last round still moved is uncertainty of the correction
+        values = corrected_values(q, est, None if settled else last)
+        if settled:
+            break
+    report["rounds"] = rounds
+    report["settled"] = bool(settled)
     field_known = None if free else float(np.mean(F))
     cal = Calibration.from_draws(array.name, array.reference, array.names, array.positions,
                                  values, field_known=field_known)
     cal.diagnostics = post.calibration.diagnostics
-    k = est.worst
+    k = report["worst"]
     warn = (f"bias: the attitudes cover only part of the sphere and the noise is large enough "
             f"to bias the fit along what they leave weakly determined: a replicate built from "
-            f"the calibration itself came back {est.z_max:.1f} posterior sd off ({k}; "
-            f"critical {est.critical:.1f}); the draws were moved back by the replicate's "
-            f"shift and widened {np.sqrt(1 + 1 / replicates):.2f}x for its uncertainty. "
-            "Record more of the sphere to remove it")
+            f"the calibration itself came back {report['z_max']:.1f} posterior sd off ({k}; "
+            f"critical {report['critical_z']:.1f}); the draws were moved back by the replicate's "
+            f"shift and widened {np.sqrt(1 + 1 / replicates):.2f}x for its uncertainty"
+            + ("" if settled else f"; the correction had not settled after {rounds} rounds "
+               "and the draws were widened by what its last round still moved")
+            + ". Record more of the sphere to remove it")
     attrs = {**post.attrs, "bias_corrected": 1}
     return replace(post, calibration=cal, values=values, attrs=attrs), report, [warn]

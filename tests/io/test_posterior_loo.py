@@ -4,6 +4,7 @@ import warnings
 
 import numpy as np
 import pytest
+from fabricate import ONE_SENSOR_TOML
 
 from bayescal.bayes.exact import ExactModel
 from bayescal.bayes.pointwise import Pointwise, array_loglik, epoch_subset, pointwise_loo
@@ -15,18 +16,7 @@ from bayescal.io.posterior import UNITS, posterior_tree, write_posterior
 from bayescal.pipeline import calibrate
 from bayescal.simulate import simulate
 
-ONE = """name = "one"
-reference = "s1"
-sensor_type = "fluxgate"
-
-[field]
-total_nT = 50000.0
-sd_nT = 20.0
-
-[[sensors]]
-name = "s1"
-position_m = [0.0, 0.0, 0.0]
-"""
+ONE = ONE_SENSOR_TOML
 
 
 def _open(path):
