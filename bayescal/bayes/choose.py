@@ -171,8 +171,11 @@ def one_sensor_posterior(recording, array, x, F, f_source, ls, seed=0, max_secon
 
     resolution = resolve_priors(array, ls, x, F)
     f_known = f_source == "F_ref"
+    # the chosen model's sampler gets a quarter of the budget (at least 60 s): when it cannot
+    # be sampled the seed paper's model is the fall-back, which gets the rest
     choice = (choose_models(recording, array, resolution.priors, F, f_known, ls.offsets,
-                            ls.uppers, ls.noise, seed=seed, max_seconds=max_seconds) if select
+                            ls.uppers, ls.noise, seed=seed,
+                            max_seconds=max(60.0, max_seconds / 4)) if select
               else ModelChoice({}, {}, []))   # --models base: the seed paper's model only
     s = array.names[0]
     sel = choice.per_sensor.get(s)

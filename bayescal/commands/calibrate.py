@@ -31,7 +31,9 @@ def add_arguments(p):
     p.add_argument("--skip-bad", action="store_true",
                    help="skip bad rows (reported) instead of stopping at the first (default: off)")
     p.add_argument("--max-seconds", type=float, default=300.0,
-                   help="sampling budget (s; default: 300)")
+                   help="sampling budget (s; a one-sensor array's richer chosen model gets a "
+                        "quarter of it, at least 60 s, before the seed paper's model is the "
+                        "fall-back; default: 300)")
     p.add_argument("--max-steps", type=int, default=200_000,
                    help="sampling budget in ensemble steps (default: 200000)")
     p.add_argument("--posterior-path", choices=("auto", "mcmc"), default="auto",
