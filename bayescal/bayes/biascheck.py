@@ -263,6 +263,13 @@ def _determined(values, diagnostics, array):
     return out
 
 
+def _centre(values, F, free):
+    """The calibration a replicate is built from: draws' means, and the field per epoch."""
+    m = [np.asarray(values[k], float).mean(axis=0) for k in ("offset_nT", "matrix", "noise_nT")]
+    F_rep = np.full(len(F), float(np.mean(values["field_total_nT"]))) if free else F
+    return (*m, F_rep)
+
+
 def check_and_correct(post, x, F, array, sample, seed=0, replicates=1, force=False,
                       iterations=3):
     """Run the bias check on a posterior and return it, corrected where the check calls for it.
@@ -299,12 +306,9 @@ def check_and_correct(post, x, F, array, sample, seed=0, replicates=1, force=Fal
     from bayescal.calib.result import Calibration
 
     q = post.values
-    mean = {k: np.asarray(q[k], float).mean(axis=0) for k in ("offset_nT", "matrix", "noise_nT")}
-    F_rep = F
     free = post.calibration.field_total.get("sd") is not None
-    if free:
-        F_rep = np.full(len(x), float(np.mean(q["field_total_nT"])))
-    if not force and not needs_check(x, mean["offset_nT"], mean["matrix"], mean["noise_nT"]):
+    centre = _centre(q, F, free)
+    if not force and not needs_check(x, *centre[:3]):
         return post, {"checked": False, "reason": "the attitudes cover the sphere"}, []
     chosen_model = str(post.diagnostics.get("chosen_model", "base"))
     if not chosen_model.startswith("base"):
@@ -321,11 +325,9 @@ def check_and_correct(post, x, F, array, sample, seed=0, replicates=1, force=Fal
     rng = np.random.default_rng([seed, 0xB1A5])
     reps = []
     for r in range(replicates):
-        xr = replicate_readings(x, mean["offset_nT"], mean["matrix"], mean["noise_nT"], F_rep,
-                                rng)
-        reps.append(sample(xr, seed + 1 + r).values)
-    est = estimate_bias(q, reps, array.names, free_field=free,
-                        determined=_determined(q, post.diagnostics, array))
+        reps.append(sample(replicate_readings(x, *centre, rng), seed + 1 + r).values)
+    det = _determined(q, post.diagnostics, array)
+    est = estimate_bias(q, reps, array.names, free_field=free, determined=det)
     report = {"checked": True, "replicates": replicates, "z_max": round(est.z_max, 2),
               "worst": est.worst, "critical_z": round(est.critical, 2),
               "significant": est.significant, "corrected": est.significant}
@@ -334,13 +336,9 @@ def check_and_correct(post, x, F, array, sample, seed=0, replicates=1, force=Fal
     values = corrected_values(q, est)
     # the bias at the corrected calibration, not at the biased one: iterate to the point whose
     # replicate comes back where the real calibration is (a few rounds; each one replicate)
-    det = _determined(q, post.diagnostics, array)
     rounds, settled, last = 1, iterations <= 1, None
     for _ in range(iterations - 1):
-        cur = {k: np.asarray(values[k], float).mean(axis=0)
-               for k in ("offset_nT", "matrix", "noise_nT")}
-        Fk = np.full(len(x), float(np.mean(values["field_total_nT"]))) if free else F
-        xr = replicate_readings(x, cur["offset_nT"], cur["matrix"], cur["noise_nT"], Fk, rng)
+        xr = replicate_readings(x, *_centre(values, F, free), rng)
         rep = sample(xr, seed + 100 + rounds).values
         est_k = estimate_bias(values, [rep], array.names, free_field=free, determined=det)
         last = {k: np.abs(est_k.bias[k] - est.bias[k]) for k in est.bias}
