@@ -24,6 +24,7 @@ from bayescal.calib.holdout import holdout as run_holdout
 from bayescal.calib.twostage import calibrate_ls, coverage_warnings
 from bayescal.calib.units import field_sanity, fold_scale
 from bayescal.errors import InputError
+from bayescal.io.draws import draws_from_posterior
 from bayescal.io.posterior import fold_units
 
 __all__ = ["Units", "after_calibration", "before_calibration", "field_used"]
@@ -130,14 +131,11 @@ def _posterior_draws(posterior, names):
     post = posterior["posterior"]
     if "offset_nT" not in post.data_vars or "matrix" not in post.data_vars:
         return None
-    O = post["offset_nT"].sel(sensor=list(names)).transpose("chain", "draw", "sensor", "axis")
-    M = post["matrix"].sel(sensor=list(names)).transpose("chain", "draw", "sensor", "row", "col")
-    O, M = np.asarray(O.values, float), np.asarray(M.values, float)
+    d = draws_from_posterior(posterior, names)
     Fd = None
-    if "field_total_nT" in post.data_vars:
-        Fd = np.asarray(post["field_total_nT"].transpose("chain", "draw").values, float)
-        Fd = Fd.reshape(-1) if np.std(Fd) > 0 else None
-    return O.reshape(-1, *O.shape[2:]), M.reshape(-1, *M.shape[2:]), Fd
+    if "field_total_nT" in post.data_vars and np.std(d["field_total_nT"]) > 0:
+        Fd = d["field_total_nT"]
+    return d["offset_nT"], d["matrix"], Fd
 
 
 def _spike_words(cal, checks):

@@ -18,7 +18,7 @@ import numpy as np
 from bayescal.calib.result import derived_quantities
 from bayescal.errors import InputError
 from bayescal.io.calibfile import read_calibration
-from bayescal.io.posterior import VARIABLES, read_posterior
+from bayescal.io.posterior import VARIABLES, read_posterior, unstack
 from bayescal.io.runid import check_pair
 
 __all__ = [
@@ -90,8 +90,9 @@ def draws_from_posterior(posterior, names, path=None):
     """Flatten an ArviZ posterior into :class:`Draws` in the sensor order ``names``.
 
     Variables stored once in ``constant_data`` (the same in every draw) are
-    repeated over the draws. Variables missing from both are missing from the
-    result, except ``scale``, ``nonorthogonality_deg`` and ``misalignment_deg``, which are
+    repeated over the draws; a variable stacked over its varying entries is
+    rebuilt in full (:func:`bayescal.io.posterior.unstack`). Variables missing
+    from both are missing from the result, except ``scale``, ``nonorthogonality_deg`` and ``misalignment_deg``, which are
     derived from ``matrix`` when absent.
 
     Raises
@@ -113,6 +114,8 @@ def draws_from_posterior(posterior, names, path=None):
                 const[var] = posterior["constant_data"][var]   # the same in every draw
             continue
         da = post[var]
+        if f"{var}_entry" in da.dims:          # stacked over its varying entries
+            da = unstack(posterior, var)
         want = ("chain", "draw", *dims)
         if set(da.dims) != set(want):
             raise InputError(f"posterior variable {var} has dims {da.dims}, expected {want}", path)

@@ -12,8 +12,14 @@ Groups:
   fixes the field, the misalignment of a one-sensor array's upper-triangular
   matrix, tensor quantities of an array without a tensor): one value each,
   without (chain, draw), so that ``arviz.summary`` shows no NaN R-hat for them;
-  entries fixed by construction inside a varying variable (the zero lower
-  triangle of the reference's matrix) are named in its ``fixed_entries`` attribute;
+  a variable only some of whose entries are fixed (the zero lower triangle of
+  the reference's matrix, the reference's zero misalignment) is stored in
+  ``posterior`` *stacked*: ``NAME (chain, draw, NAME_entry)`` over its varying
+  entries only, labelled ``"s1, x, y"`` (what ArviZ would label the unstacked
+  entry, sensor first);
+  its full layout is in ``constant_data`` with the fixed values and NaN where
+  the posterior varies, and the fixed entries are named in the ``fixed_entries``
+  attribute. :func:`unstack` rebuilds the full ``(chain, draw, sensor, ...)``;
 - ``sample_stats``: ``lp``;
 - ``log_likelihood``: ``readings (chain, draw, epoch)``, each epoch's log
   density under each draw (:mod:`bayescal.bayes.pointwise`), so that
@@ -32,7 +38,7 @@ import numpy as np
 from bayescal.errors import InputError
 
 __all__ = ["COORDS", "UNITS", "VARIABLES", "fold_units", "posterior_tree", "read_posterior",
-           "write_posterior"]
+           "unstack", "write_posterior"]
 
 #: Posterior variables and their dimensions after (chain, draw).
 VARIABLES = {
@@ -64,20 +70,102 @@ def _constant(a):
     return bool(np.all((a == a[:1]) | (np.isnan(a) & np.isnan(a[:1]))))
 
 
-def _fixed_entries(name, a, names):
-    """Entries of a varying variable that no draw changes, as ``"s1[y,x] s1[z,x]"``."""
+def _fixed_mask(a):
+    """Entries of draws ``a`` (C * D, ...) that no draw changes (all-NaN counted as fixed)."""
     a = np.asarray(a, float)
-    fixed = np.all(a == a[:1], axis=0) | np.all(np.isnan(a), axis=0)
-    if not fixed.any():
-        return ""
+    return np.all(a == a[:1], axis=0) | np.all(np.isnan(a), axis=0)
+
+
+def _entry_parts(name, names, mask):
+    """Labels of the entries of ``name`` where ``mask`` holds: one list per dimension."""
     dims = VARIABLES[name]
     labels = [list(names) if d == "sensor" else COORDS[d] for d in dims]
+    idx = np.nonzero(mask)
+    return [[str(labels[k][i]) for i in idx[k]] for k in range(len(dims))]
+
+
+def _fixed_entries(name, a, names):
+    """Entries of a varying variable that no draw changes, as ``"s1[y,x] s1[z,x]"``."""
+    fixed = _fixed_mask(a)
+    if not fixed.any():
+        return ""
+    cols = _entry_parts(name, names, fixed)
     out = []
-    for idx in zip(*np.nonzero(fixed), strict=True):
-        parts = [str(labels[k][i]) for k, i in enumerate(idx)]
-        out.append(parts[0] + (f"[{','.join(parts[1:])}]" if len(parts) > 1 else "")
-                   if dims and dims[0] == "sensor" else f"[{','.join(parts)}]")
+    for parts in zip(*cols, strict=True):
+        out.append(parts[0] + (f"[{','.join(parts[1:])}]" if len(parts) > 1 else ""))
     return " ".join(out)
+
+
+def _stack(name, a, chains, names):
+    """The varying entries of ``a`` (C * D, ...) as ``(C, D, E)`` with their coordinates."""
+    import xarray as xr
+
+    a = np.asarray(a, float)
+    vary = ~_fixed_mask(a)
+    cols = _entry_parts(name, names, vary)
+    dim = f"{name}_entry"
+    coords = {dim: [", ".join(p) for p in zip(*cols, strict=True)]}
+    data = a[:, vary].reshape(chains, -1, int(vary.sum()))
+    return xr.DataArray(data, dims=("chain", "draw", dim), coords=coords,
+                        attrs={"units": UNITS[name],
+                               "fixed_entries": _fixed_entries(name, a, names),
+                               "layout": (f"stacked over the varying entries; the full "
+                                          f"{VARIABLES[name]} layout, fixed values included, "
+                                          f"is constant_data/{name}")})
+
+
+def unstack(tree, name):
+    """The full ``(chain, draw, *VARIABLES[name])`` draws of a variable of a posterior tree.
+
+    Undoes the stacking of a variable with fixed entries (module docstring); a
+    variable stored unstacked is returned as it is, one stored only in
+    ``constant_data`` is broadcast over (chain, draw).
+
+    Parameters
+    ----------
+    tree : xarray.DataTree
+        The posterior tree (``arviz.from_netcdf("posterior.nc")``).
+    name : str
+        A variable of :data:`VARIABLES`.
+
+    Returns
+    -------
+    xarray.DataArray or None
+        None when the tree does not hold the variable.
+    """
+    import xarray as xr
+
+    post = tree["posterior"]
+    const = tree["constant_data"] if "constant_data" in tree.children else None
+    full = const[name] if const is not None and name in const.data_vars else None
+    dim = f"{name}_entry"
+    if name not in post.data_vars:
+        if full is None:
+            return None
+        return full.expand_dims(chain=post["chain"].values, draw=post["draw"].values).copy()
+    da = post[name]
+    if dim not in da.dims:
+        return da
+    if full is None:
+        raise InputError(f"posterior variable {name} is stacked but constant_data has no "
+                         f"{name} to unstack it onto")
+    dims = VARIABLES[name]
+    out = full.expand_dims(chain=post["chain"].values, draw=post["draw"].values).copy()
+    out = out.transpose("chain", "draw", *dims)
+    labels = [str(v).rsplit(", ", len(dims) - 1) for v in da[dim].values]
+    if any(len(lab) != len(dims) for lab in labels):
+        raise InputError(f"posterior variable {name}: an entry label is not "
+                         f"{', '.join(dims)}")
+    index = []
+    for k, d in enumerate(dims):
+        want = [str(v) for v in out[d].values]
+        have = [lab[k] for lab in labels]
+        if any(h not in want for h in have):
+            raise InputError(f"posterior variable {name}: an entry's {d} is not in constant_data")
+        index.append(np.array([want.index(h) for h in have]))
+    vals = out.values
+    vals[(slice(None), slice(None), *index)] = da.transpose("chain", "draw", dim).values
+    return xr.DataArray(vals, dims=out.dims, coords=out.coords, attrs=dict(da.attrs))
 
 
 def posterior_tree(values, chains, names, log_prob, attrs, pointwise=None, observed=None):
@@ -117,15 +205,20 @@ def posterior_tree(values, chains, names, log_prob, attrs, pointwise=None, obser
     tree = az.from_dict({"posterior": resh, "sample_stats": {"lp": log_prob}}, dims=dims,
                         coords=coords, attrs={"posterior": attrs})
     post = tree["posterior"]
+    partial = {}
     for k in resh:
         post[k].attrs["units"] = UNITS[k]
-        entries = _fixed_entries(k, varying[k], names)
-        if entries:
-            post[k].attrs["fixed_entries"] = entries
-    if fixed:
+        mask = _fixed_mask(varying[k])
+        if mask.any():
+            post[k] = _stack(k, varying[k], chains, names)
+            partial[k] = np.where(mask, np.asarray(varying[k], float)[0], np.nan)
+    if fixed or partial:
         ds = xr.Dataset({k: (list(VARIABLES[k]), v, {"units": UNITS[k]})
-                         for k, v in fixed.items()},
-                        coords={d: coords[d] for k in fixed for d in VARIABLES[k]})
+                         for k, v in {**fixed, **partial}.items()},
+                        coords={d: coords[d] for k in (*fixed, *partial) for d in VARIABLES[k]})
+        for k in partial:
+            ds[k].attrs["note"] = (f"the entries of posterior/{k} fixed by construction; NaN "
+                                   f"where it varies (there, posterior/{k} holds the draws)")
         ds.attrs["note"] = ("posterior variables that are the same in every draw (fixed by "
                             "the model or the data), stored once")
         tree["constant_data"] = xr.DataTree(ds)

@@ -171,6 +171,12 @@ def _reduce(da, names, how):
             order = [list(map(str, da["sensor"].values)).index(s) for s in names]
             v = np.moveaxis(v, da.dims.index("sensor"), 0)[order].reshape(len(names), -1)
             return [float(how(r)) if np.any(np.isfinite(r)) else np.nan for r in v]
+        entry = [d for d in da.dims if str(d).endswith("_entry")]
+        if entry:        # stacked over its varying entries (io/posterior): "s1, x, y" labels
+            owner = np.array([str(e).split(", ")[0] for e in da[entry[0]].values])
+            v = np.moveaxis(v, da.dims.index(entry[0]), 0)
+            rows = [v[owner == s].reshape(-1) for s in names]
+            return [float(how(r)) if np.any(np.isfinite(r)) else np.nan for r in rows]
         return float(how(v)) if np.any(np.isfinite(v)) else np.nan
 
 

@@ -37,11 +37,19 @@ def _loo(tree):
 
 
 def _no_constant_variable(tree):
+    """No posterior variable, and no entry of one, is the same in every draw."""
+    import arviz as az
+
     post = tree["posterior"]
     for k in post.data_vars:
         a = post[k].values.reshape(-1, *post[k].shape[2:])
-        assert not np.all(a == a[:1]), f"{k} is the same in every draw"
+        fixed = np.all(a == a[:1], axis=0)
+        assert not fixed.any(), f"{k} has entries that are the same in every draw"
         assert post[k].attrs["units"] == UNITS[k]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)      # arviz warns on constant entries
+        summ = az.summary(tree)
+    assert np.all(np.isfinite(np.asarray(summ["r_hat"], float))), summ[summ["r_hat"].isna()]
 
 
 def test_array_loglik_sums_to_the_exact_models_likelihood(cross_array):
@@ -86,6 +94,36 @@ def test_constant_variables_move_to_constant_data(tmp_path):
     write_posterior(tree, tmp_path / "p.nc")
     back = draws_from_posterior(_open(tmp_path / "p.nc"), ["s1"])
     assert back["field_total_nT"].shape == (D,) and np.all(back["field_total_nT"] == 50000.0)
+    assert np.array_equal(back["matrix"], vals["matrix"])          # rebuilt in full
+
+
+def test_partly_fixed_variables_are_stacked_without_their_fixed_entries(tmp_path):
+    """The reference's zero lower triangle is not in the posterior group: no NaN R-hat."""
+    from bayescal.io.posterior import unstack
+
+    rng = np.random.default_rng(3)
+    D, names = 80, ["s2", "s1"]
+    M = np.tile(np.eye(3), (D, 2, 1, 1)) + rng.normal(size=(D, 2, 3, 3)) * 1e-3
+    M[:, 1][:, [1, 2, 2], [0, 0, 1]] = 0.0                # s1 the reference: upper triangular
+    vals = {"offset_nT": rng.normal(size=(D, 2, 3)), "matrix": M,
+            "noise_nT": rng.uniform(1, 2, (D, 2)),
+            "misalignment_deg": np.concatenate([rng.normal(size=(D, 1, 3)),
+                                                np.zeros((D, 1, 3))], axis=1)}
+    tree = posterior_tree(vals, 4, names, rng.normal(size=(4, 20)), {})
+    write_posterior(tree, tmp_path / "p.nc")
+    tree = _open(tmp_path / "p.nc")
+    m = tree["posterior"]["matrix"]
+    assert m.dims == ("chain", "draw", "matrix_entry") and m.shape[-1] == 15
+    assert "s1, y, x" not in list(m["matrix_entry"].values)
+    assert m.attrs["fixed_entries"] == "s1[y,x] s1[z,x] s1[z,y]"
+    assert tree["posterior"]["misalignment_deg"].shape[-1] == 3     # the reference's zeros out
+    _no_constant_variable(tree)
+    full = unstack(tree, "matrix")
+    assert full.dims == ("chain", "draw", "sensor", "row", "col")
+    assert np.array_equal(full.sel(sensor="s1").values.reshape(D, 3, 3), M[:, 1])
+    back = draws_from_posterior(tree, ["s1", "s2"])                # another sensor order
+    assert np.array_equal(back["matrix"], M[:, ::-1])
+    assert np.array_equal(back["misalignment_deg"][:, 0], np.zeros((D, 3)))
 
 
 def _check_file(run, tmp_path, recording):
