@@ -92,8 +92,9 @@ def draws_from_posterior(posterior, names, path=None):
     Variables stored once in ``constant_data`` (the same in every draw) are
     repeated over the draws; a variable stacked over its varying entries is
     rebuilt in full (:func:`bayescal.io.posterior.unstack`). Variables missing
-    from both are missing from the result, except ``scale``, ``nonorthogonality_deg`` and ``misalignment_deg``, which are
-    derived from ``matrix`` when absent.
+    from both are missing from the result, except ``scale``,
+    ``nonorthogonality_deg`` and ``misalignment_deg``, which are derived from
+    ``matrix`` when absent.
 
     Raises
     ------
