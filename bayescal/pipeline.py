@@ -323,8 +323,8 @@ def misfit_sensors(checks):
 _KEEPS = ("the array calibration keeps the seed paper's model: treat its intervals as a lower "
           "bound")
 _PLUGIN = ("the array posterior was sampled with these terms subtracted from its readings at "
-           "their one-sensor posterior means (plug-in: their own uncertainty is not in the "
-           "intervals)")
+           "their one-sensor posterior means (plug-in), and widened for their own uncertainty "
+           "by imputation (diagnostics.term_spread)")
 
 
 def _selection_scope(models, cal):
@@ -351,8 +351,9 @@ def _array_models(rec_in, recording, array, units, cal, posterior, models, seed,
     (``diagnostics["model_selection"]``, a warning naming the sensor and the
     terms). When some need correction terms (drift, nonlinearity, temperature,
     eddy currents), the array posterior is sampled again on the readings less
-    those terms at their one-sensor posterior means (plug-in, not a joint
-    posterior of the terms: ``diagnostics["array_terms"]``) and checked again;
+    those terms at their one-sensor posterior means (``diagnostics["array_terms"]``),
+    widened by the terms' own uncertainty by imputation (:mod:`bayescal.bayes.termspread`,
+    ``diagnostics["term_spread"]``), and checked again;
     noise features (per-axis noise, AR(1)) are reported only: the array model
     has neither.
 
@@ -388,8 +389,13 @@ def _array_models(rec_in, recording, array, units, cal, posterior, models, seed,
         fields = dict(rec_in.fields)
         for i, s in enumerate(names):
             fields[s] = np.asarray(fields[s], float) - delta[:, i]
+        def spread(post):   # the terms' own uncertainty, by imputation (bayes/termspread)
+            from bayescal.bayes.termspread import spread_posterior
+
+            return spread_posterior(post, rec_in, array, F, delta, choice, terms, seed=seed)
+
         cal, posterior = _calibrate(replace(rec_in, fields=fields), array, "bayes", seed,
-                                    progress, "base", **bayes_options)
+                                    progress, "base", adjust=spread, **bayes_options)
         cal.diagnostics.update(extra, array_terms=terms)
         after_calibration(cal, posterior, recording, array, units, holdout=holdout, seed=seed)
         cal.residuals["model"] = chosen_correction(cal.diagnostics, rec_in, names, 1.0)[2]
@@ -446,7 +452,7 @@ def _bias_checked(post, x, F, array, fsrc, bayes_options, mode, seed, recording=
 
 
 def _calibrate(recording, array, method="bayes", seed=0, progress=False, models="auto",
-               bias_check="auto", **bayes_options):
+               bias_check="auto", adjust=None, **bayes_options):
     """Calibrate an array from a recording.
 
     Parameters
@@ -468,6 +474,9 @@ def _calibrate(recording, array, method="bayes", seed=0, progress=False, models=
     bias_check : {"auto", "always", False}
         The bias check of :mod:`bayescal.bayes.biascheck`: ``auto`` when the
         attitudes leave part of the sphere uncovered.
+    adjust : callable, optional
+        ``adjust(PosteriorResult) -> PosteriorResult``, applied to an array's
+        posterior before it is summarised (the plug-in terms' uncertainty).
     **bayes_options
         Passed to :func:`bayescal.bayes.sample_posterior`.
 
@@ -514,6 +523,8 @@ def _calibrate(recording, array, method="bayes", seed=0, progress=False, models=
                                     progress=progress, **bayes_options)
             if bias_check:   # partial coverage: a replicate of the data checks the fit's bias
                 post = _bias_checked(post, x, F, array, fsrc, bayes_options, bias_check, seed)
+            if adjust is not None:
+                post = adjust(post)
         cal, diag = post.calibration, post.diagnostics
         values, chains, log_prob, attrs = post.values, post.chains, post.log_prob, post.attrs
         warns += post.warnings

@@ -167,13 +167,16 @@ def magnav_study():
 
 
 def array_study(seeds, n=1000):
-    """A 4-sensor cross with a 50 nT nonlinearity on s3: base array posterior vs --models auto."""
+    """A 4-sensor cross with a 50 nT nonlinearity on s3: base, plug-in terms, --models auto."""
     from bayescal import calibrate
     from bayescal.io.arrayfile import read_array
     from bayescal.simulate import simulate
 
     arr = read_array(os.path.join(ROOT, "data", "cross4-demo.toml"))
-    out = {"base": [], "auto": []}
+    import bayescal.bayes.termspread as ts
+
+    out = {"base": [], "plug-in": [], "auto": []}
+    spread = ts.spread_posterior
     t0 = time.perf_counter()
     for k in range(seeds):
         sim = simulate(arr, n=n, seed=200 + k)
@@ -183,21 +186,33 @@ def array_study(seeds, n=1000):
         sim.recording.fields["s3"] = x + 50.0 * (z**2 - np.mean(z**2, axis=0))
         for models in out:
             t1 = time.perf_counter()
-            cal = calibrate(sim.recording, arr, seed=k, models=models, holdout=False).calibration
+            # "plug-in": --models auto without the terms' uncertainty (as before termspread)
+            ts.spread_posterior = (lambda post, *a, **kw: post) if models == "plug-in" else spread
+            cal = calibrate(sim.recording, arr, seed=k, models="auto" if models == "plug-in"
+                            else models, holdout=False).calibration
             q = cal.sensors["s3"]["offset_nT"]
             lo, hi = np.asarray(q["hdi90"]).T
             tru = sim.truth.offsets[2]
+            qm = cal.sensors["s3"]["matrix"]
+            mlo, mhi = np.moveaxis(np.asarray(qm["hdi90"], float), -1, 0)
+            mt = sim.truth.matrices[2]
+            free = np.asarray(qm["sd"], float) > 0
             out[models].append((cal.residuals["tmi_rms_nT"]["calibrated"]["s3"], cal.noise[2],
                                 np.mean((lo <= tru) & (tru <= hi)),
                                 bool(cal.diagnostics["model_checks"]["misfit"]),
-                                time.perf_counter() - t1))
+                                time.perf_counter() - t1,
+                                np.mean(((mlo <= mt) & (mt <= mhi))[free]),
+                                np.sqrt(np.mean(((np.asarray(q["mean"]) - tru)
+                                                 / np.asarray(q["sd"])) ** 2))))
     print(f"## 4-sensor cross, 50 nT nonlinearity on s3 (noise 1 nT, {n} epochs, {seeds} seeds, "
           f"{time.perf_counter() - t0:.0f} s)\n")
-    print("| models | s3 residual rms (nT) | s3 noise (nT) | s3 offsets in 90 % HDI | misfit "
-          "after | seconds |\n|---|---|---|---|---|---|")
+    print("| models | s3 residual rms (nT) | s3 noise (nT) | s3 offsets in 90 % HDI | s3 offsets "
+          "z rms | s3 matrix in 90 % HDI | misfit after | seconds |\n"
+          "|---|---|---|---|---|---|---|---|")
     for m, rows in out.items():
         a = np.array(rows, float)
         print(f"| {m} | {a[:, 0].mean():.2f} | {a[:, 1].mean():.2f} | {100 * a[:, 2].mean():.0f} % "
+              f"| {np.sqrt(np.mean(a[:, 6] ** 2)):.2f} | {100 * a[:, 5].mean():.0f} % "
               f"| {int(a[:, 3].sum())} of {len(a)} | {a[:, 4].mean():.0f} |")
     print()
 

@@ -94,7 +94,7 @@ def test_report_shows_the_model_comparison(nonlinear, tmp_path):
     assert "arviz.loo" in text
 
 
-def test_array_misfit_sensor_gets_its_model_and_terms(cross_array):
+def test_array_misfit_sensor_gets_its_model_and_terms(cross_array, tmp_path):
     """--models auto on a 4-sensor array: selection on the sensor the checks flag, named, and
     the array posterior sampled again with its chosen terms subtracted (plug-in)."""
     sim = simulate(cross_array, n=400, seed=1)
@@ -102,7 +102,8 @@ def test_array_misfit_sensor_gets_its_model_and_terms(cross_array):
     c, h = 0.5 * (x.max(0) + x.min(0)), 0.5 * (x.max(0) - x.min(0))
     z = (x - c) / h
     sim.recording.fields["s3"] = x + 50.0 * (z**2 - np.mean(z**2, axis=0))
-    cal = calibrate(sim.recording, cross_array, seed=0, holdout=False).calibration
+    run = calibrate(sim.recording, cross_array, seed=0, holdout=False)
+    cal = run.calibration
     dg = cal.diagnostics
     ms = dg["model_selection"]
     assert list(ms) == ["s3"], dg.get("model_selection_scope")
@@ -119,3 +120,18 @@ def test_array_misfit_sensor_gets_its_model_and_terms(cross_array):
     q = cal.sensors["s3"]["offset_nT"]
     zo = (np.asarray(q["mean"]) - sim.truth.offsets[2]) / np.asarray(q["sd"])
     assert np.all(np.abs(zo) < 4.0), zo
+    # the term's own uncertainty is in s3's intervals (imputation), not in the reference's
+    spread = dg["term_spread"]
+    assert spread["imputations"] >= 8
+    assert spread["sensors"]["s3"]["offset_sd_ratio"] > 1.05, spread
+    assert spread["sensors"]["s1"]["offset_sd_ratio"] < spread["sensors"]["s3"]["offset_sd_ratio"]
+    # and the report says what the array posterior did with s3's model
+    import pypdf
+
+    from bayescal.report.calibration import write_report
+
+    path = write_report(tmp_path, cal, run.posterior, sim.recording, cross_array)
+    text = " ".join(" ".join((pg.extract_text() or "").split())
+                    for pg in pypdf.PdfReader(path).pages)
+    assert "readings less the chosen correction terms of s3" in text, text[:2000]
+    assert "keeps the seed paper's model" not in text

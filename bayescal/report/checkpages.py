@@ -115,6 +115,25 @@ def model_check_page(doc, cal):
     doc.add(p)
 
 
+def _array_terms_text(d):
+    """What an array's posterior did with its sensors' chosen models (one sentence or two)."""
+    terms = d.get("array_terms") or {}
+    if not terms:
+        return (" The array posterior keeps the seed paper's model (base): where a sensor "
+                "needs more, its intervals are a lower bound.")
+    spread = (d.get("term_spread") or {}).get("sensors") or {}
+    parts = []
+    for s, m in terms.items():
+        r = spread.get(s) or {}
+        wid = (f", offsets' sd x{r['offset_sd_ratio']:.2f}, matrix x{r['matrix_sd_ratio']:.2f}"
+               if r else "")
+        parts.append(f"{s} ({m}{wid})")
+    return (" The array posterior was sampled on the readings less the chosen correction terms "
+            "of " + "; ".join(parts) + ", and widened for the terms' own uncertainty by "
+            "imputation. Noise features (per-axis noise, AR(1)) are not in the array model: "
+            "where a sensor needs them, its intervals are a lower bound.")
+
+
 def _selection_block(doc, p, d, per_sensor=5):
     """The model comparison by PSIS-LOO (``diagnostics["model_selection"]``) and ``loo``."""
     sel = {s: v for s, v in (d.get("model_selection") or {}).items() if isinstance(v, dict)}
@@ -135,8 +154,7 @@ def _selection_block(doc, p, d, per_sensor=5):
                            if "table" in v) + "), estimated from a subsample of them."
                + (f" Scope: {scope}." if scope else "")
                + (" The chosen model is the calibration reported." if one else
-                  " The array posterior keeps the seed paper's model (base): where a sensor "
-                  "needs more, its intervals are a lower bound."), size=8)
+                  _array_terms_text(d)), size=8)
         rows = []
         for s, v in sel.items():
             if "table" not in v:
