@@ -221,6 +221,7 @@ def one_sensor_posterior(recording, array, x, F, f_source, ls, seed=0, max_secon
     diag = {"method": "bayes", "converged": bool(post.converged), "posterior_path": post.path,
             "psis_khat": round(post.khat, 3),
             "psis_khat_threshold": post.diagnostics.get("khat_threshold"),
+            "posterior_coordinates": post.diagnostics.get("coordinates", "model"),
             "psis_ess": round(post.ess, 1), "chosen_model": chosen,
             "rhat_max": round(float(np.nanmax(rhat)), 4),
             "ess_bulk_min": int(min(post.ess, np.nanmin(ess_b))),

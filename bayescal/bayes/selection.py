@@ -106,9 +106,78 @@ def _t_draws(rng, mean, cov, S, df=10.0):
     logq = -0.5 * (df + len(mean)) * np.log1p(q / df)
     return x, logq
 
+def _importance(log_prob, mode, cov, rng, S):
+    """Student-t proposals about a Laplace fit, checked by PSIS; one adaptive step if it fails.
+
+    While k-hat is fine but the importance ESS small, more proposals (up to
+    16 S). When the check fails, one wider Student-t fitted to the weighted
+    draws (a curved or skewed ridge) is checked in its own right.
+
+    Returns
+    -------
+    dict
+        ``x`` (S, P) proposals, ``lr`` log ratios, ``lw`` smoothed log
+        weights, ``ok`` finite, ``w`` normalised weights, ``khat``, ``ess``,
+        ``thr`` (the k-hat threshold), ``passed`` and ``diag``.
+    """
+    S0 = S
+    xs, lqs = [], []
+    while True:
+        x1, lq1 = _t_draws(rng, mode, cov, S if not xs else sum(len(v) for v in xs))
+        xs.append(x1)
+        lqs.append(lq1)
+        x, logq = np.concatenate(xs), np.concatenate(lqs)
+        lp = log_prob(x)
+        ok = np.isfinite(lp)
+        lr = np.where(ok, lp - logq, -np.inf)
+        lr = lr - np.max(lr[ok]) if ok.any() else lr
+        lw, khat = psislw(np.where(ok, lr, -1e300))
+        khat = float(khat)
+        w = np.exp(lw - special.logsumexp(lw))
+        ess = float(1.0 / np.sum(w**2))
+        if not (np.all(np.isfinite(w)) and np.isfinite(khat)):  # the approximation is unusable
+            w = ok / max(int(ok.sum()), 1) if ok.any() else np.full(len(x), 1.0 / len(x))
+            khat, ess = np.inf, 0.0
+        thr = khat_threshold(len(x))
+        if not (khat <= thr and ess < 400 and len(x) < 16 * S0):
+            break
+    S = len(x)
+    diag = {"khat_threshold": round(thr, 3), "proposals": int(S)}
+    if not (khat <= thr and ess >= 100) and ess >= 20:
+        m2 = w @ x
+        d = x - m2
+        c2 = (d.T * w) @ d
+        x2, lq2 = _t_draws(rng, m2, 2.25 * 0.5 * (c2 + c2.T), max(S, 4000), df=5.0)
+        lp2 = log_prob(x2)
+        ok2 = np.isfinite(lp2)
+        if ok2.any():
+            lr2 = np.where(ok2, lp2 - lq2, -np.inf)
+            lr2 = lr2 - np.max(lr2[ok2])
+            lw2, k2 = psislw(np.where(ok2, lr2, -1e300))
+            w2 = np.exp(lw2 - special.logsumexp(lw2))
+            if np.all(np.isfinite(w2)) and np.isfinite(float(k2)):
+                thr2 = khat_threshold(len(x2))
+                diag["adapted"] = {"khat_laplace": round(khat, 3), "khat": round(float(k2), 3)}
+                if float(k2) <= thr2 and 1.0 / np.sum(w2**2) >= 100:
+                    x, lr, lw, ok, w, thr = x2, lr2, lw2, ok2, w2, thr2
+                    khat, ess = float(k2), float(1.0 / np.sum(w2**2))
+                    diag.update(khat_threshold=round(thr, 3), proposals=len(x2))
+    return {"x": x, "lr": lr, "lw": lw, "ok": ok, "w": w, "khat": khat, "ess": ess, "thr": thr,
+            "passed": bool(khat <= thr and ess >= 100), "diag": diag}
+
+
 def sensor_posterior(model, theta0, seed=0, S=2000, draws=1000, mcmc=True, max_seconds=60.0,
                      exact_hessian=True):
     """The posterior of a :class:`SensorModel`: Laplace, checked by PSIS, else emcee.
+
+    The Laplace fit is made in the model's own parameters and, where its check
+    fails or the readings lie in a plane (a turn about one axis), in the ridge
+    coordinates of :mod:`bayescal.bayes.sensor_ridge` (the frame turned to the
+    readings' plane, the offset as the calibrated field at the mean reading,
+    the site field relative to the calibrated readings' rms), where the
+    posterior of a poor coverage is nearly Gaussian; each is checked by PSIS
+    against the exact posterior. When neither passes, emcee samples the exact
+    posterior (in the ridge coordinates where their Laplace fit exists).
 
     Parameters
     ----------
@@ -131,69 +200,63 @@ def sensor_posterior(model, theta0, seed=0, S=2000, draws=1000, mcmc=True, max_s
     Returns
     -------
     SensorPosterior
+        ``diagnostics["coordinates"]`` says which coordinates the accepted
+        approximation (or the sampler) used: ``"model"`` or ``"ridge"``.
     """
+    from bayescal.bayes.sensor_ridge import is_planar, ridge_laplace
+
     rng = np.random.default_rng(seed)
     mode, jac = model.fit_map(theta0)
     cov = model.laplace_cov(mode, jac)
     if exact_hessian:
         mode, cov = model.newton(mode, cov)
-    # PSIS check; while k-hat is fine but the importance ESS small, more proposals (up to 16 S)
-    xs, lqs = [], []
-    while True:
-        x1, lq1 = _t_draws(rng, mode, cov, S if not xs else sum(len(v) for v in xs))
-        xs.append(x1)
-        lqs.append(lq1)
-        x, logq = np.concatenate(xs), np.concatenate(lqs)
-        lp = model.log_prob(x)
-        ok = np.isfinite(lp)
-        lr = np.where(ok, lp - logq, -np.inf)
-        lr = lr - np.max(lr[ok]) if ok.any() else lr
-        lw, khat = psislw(np.where(ok, lr, -1e300))
-        khat = float(khat)
-        w = np.exp(lw - special.logsumexp(lw))
-        ess = float(1.0 / np.sum(w**2))
-        if not (np.all(np.isfinite(w)) and np.isfinite(khat)):  # the approximation is unusable
-            w = ok / max(int(ok.sum()), 1) if ok.any() else np.full(len(x), 1.0 / len(x))
-            khat, ess = np.inf, 0.0
-        thr = khat_threshold(len(x))
-        if not (khat <= thr and ess < 400 and len(x) < 16 * S):
+    order = ["ridge", "model"] if is_planar(model.data.x) else ["model", "ridge"]
+    tried, ridge = {}, None
+    for kind in order:
+        if kind == "model":
+            res = _importance(model.log_prob, mode, cov, rng, S)
+            back = None
+        else:
+            ridge = ridge_laplace(model, mode, cov)
+            if ridge is None:
+                continue
+            rc, pmode, pcov = ridge
+            res = _importance(rc.log_prob, pmode, pcov, rng, S)
+            back = rc.to_theta
+        tried[kind] = res
+        if res["passed"]:
             break
-    S = len(x)
-    diag = {"khat_threshold": round(thr, 3), "proposals": int(S)}
-    if not (khat <= thr and ess >= 100) and ess >= 20:
-        # the Laplace proposal failed its check: one adaptive step, a wider Student-t fitted
-        # to the weighted draws (a curved or skewed ridge), checked by PSIS in its own right
-        m2 = w @ x
-        d = x - m2
-        c2 = (d.T * w) @ d
-        x2, lq2 = _t_draws(rng, m2, 2.25 * 0.5 * (c2 + c2.T), max(S, 4000), df=5.0)
-        lp2 = model.log_prob(x2)
-        ok2 = np.isfinite(lp2)
-        if ok2.any():
-            lr2 = np.where(ok2, lp2 - lq2, -np.inf)
-            lr2 = lr2 - np.max(lr2[ok2])
-            lw2, k2 = psislw(np.where(ok2, lr2, -1e300))
-            w2 = np.exp(lw2 - special.logsumexp(lw2))
-            if np.all(np.isfinite(w2)) and np.isfinite(float(k2)):
-                thr2 = khat_threshold(len(x2))
-                diag["adapted"] = {"khat_laplace": round(khat, 3), "khat": round(float(k2), 3)}
-                if float(k2) <= thr2 and 1.0 / np.sum(w2**2) >= 100:
-                    x, lr, lw, ok, w, thr = x2, lr2, lw2, ok2, w2, thr2
-                    khat, ess, S = float(k2), float(1.0 / np.sum(w2**2)), len(x2)
-                    diag.update(khat_threshold=round(thr, 3), proposals=int(S))
+    kind = next((k for k in tried if tried[k]["passed"]), None)
+    best = kind or min(tried, key=lambda k: (tried[k]["khat"], -tried[k]["ess"]))
+    res = tried[best]
+    back = ridge[0].to_theta if best == "ridge" else None
+    x, lr, lw, ok, w = res["x"], res["lr"], res["lw"], res["ok"], res["w"]
+    khat, ess = res["khat"], res["ess"]
+    diag = dict(res["diag"], coordinates=best)
+    for k, r in tried.items():
+        if k != best:
+            diag[f"khat_{k}"] = round(r["khat"], 3)
+    xt = x if back is None else np.where(ok[:, None], back(np.where(ok[:, None], x, 0.0)), x)
     keep = ok & (lw > -np.inf)
-    weighted = (x[keep], lr[keep])
-    if khat <= thr and ess >= 100:
-        idx = rng.choice(S, size=draws, p=w)
-        return SensorPosterior(model, mode, x[idx], "psis", khat, ess, True, diag, weighted)
-    if not mcmc:
-        idx = rng.choice(S, size=draws, p=w)
-        return SensorPosterior(model, mode, x[idx], "psis", khat, ess, False, diag, weighted)
+    weighted = (xt[keep], lr[keep])
+    if kind is not None or not mcmc:
+        idx = rng.choice(len(x), size=draws, p=w)
+        return SensorPosterior(model, mode, xt[idx], "psis", khat, ess, kind is not None, diag,
+                               weighted)
     from bayescal.bayes.sampler import run_until_converged
 
     t0 = time.perf_counter()
-    res = run_until_converged(model.log_prob, mode, cov, model.names, seed=seed,
-                              max_seconds=max_seconds)
+    if ridge is not None:   # the sampler in ridge coordinates, its draws mapped back
+        rc, pmode, pcov = ridge
+        res = run_until_converged(rc.log_prob, pmode, pcov, model.names, seed=seed,
+                                  max_seconds=max_seconds,
+                                  expand=lambda d: (rc.to_theta(d.reshape(-1, d.shape[-1]))
+                                                    .reshape(d.shape), None))
+        diag["coordinates"] = "ridge"
+    else:
+        res = run_until_converged(model.log_prob, mode, cov, model.names, seed=seed,
+                                  max_seconds=max_seconds)
+        diag["coordinates"] = "model"
     d = res.draws.reshape(-1, res.draws.shape[-1])
     idx = rng.choice(len(d), size=min(draws, len(d)), replace=False)
     diag.update({"rhat_max": round(float(res.rhat_max), 4), "ess_bulk_min": int(res.ess_bulk_min),
