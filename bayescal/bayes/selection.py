@@ -177,7 +177,7 @@ def sensor_posterior(model, theta0, seed=0, S=2000, draws=1000, mcmc=True, max_s
     the site field relative to the calibrated readings' rms), where the
     posterior of a poor coverage is nearly Gaussian; each is checked by PSIS
     against the exact posterior. When neither passes, emcee samples the exact
-    posterior (in the ridge coordinates where their Laplace fit exists).
+    posterior (in the ridge coordinates on a planar turn, else in the model's own).
 
     Parameters
     ----------
@@ -210,7 +210,8 @@ def sensor_posterior(model, theta0, seed=0, S=2000, draws=1000, mcmc=True, max_s
     cov = model.laplace_cov(mode, jac)
     if exact_hessian:
         mode, cov = model.newton(mode, cov)
-    order = ["ridge", "model"] if is_planar(model.data.x) else ["model", "ridge"]
+    planar = is_planar(model.data.x)
+    order = ["ridge", "model"] if planar else ["model", "ridge"]
     tried, ridge = {}, None
     for kind in order:
         if kind == "model":
@@ -246,7 +247,7 @@ def sensor_posterior(model, theta0, seed=0, S=2000, draws=1000, mcmc=True, max_s
     from bayescal.bayes.sampler import run_until_converged
 
     t0 = time.perf_counter()
-    if ridge is not None:   # the sampler in ridge coordinates, its draws mapped back
+    if ridge is not None and planar:   # the sampler in ridge coordinates, draws mapped back
         rc, pmode, pcov = ridge
         res = run_until_converged(rc.log_prob, pmode, pcov, model.names, seed=seed,
                                   max_seconds=max_seconds,

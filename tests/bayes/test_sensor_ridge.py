@@ -33,8 +33,8 @@ def planar(tmp_path, sensor_type, field_sd, n=600, noise=1.0, seed=1):
     return data, sim.errors[0].offset(), np.linalg.cholesky(Ci.T @ Ci).T
 
 
-def _model(data, sensor_type, field_sd, spec=ModelSpec()):
-    return SensorModel(spec, data, priors_for(sensor_type), (F0, field_sd))
+def _model(data, sensor_type, field_sd, spec=None):
+    return SensorModel(spec or ModelSpec(), data, priors_for(sensor_type), (F0, field_sd))
 
 
 @pytest.mark.parametrize(("field_sd", "known", "anchor"),
