@@ -16,6 +16,7 @@ import numpy as np
 from scipy import stats
 
 from bayescal.bayes.conflict import resolve_priors
+from bayescal.bayes.direction import calibrated_directions, partial_coverage
 from bayescal.bayes.exact import ExactModel
 from bayescal.bayes.importance import importance_sample
 from bayescal.bayes.mapseed import implausible_centre as _implausible_centre
@@ -405,7 +406,7 @@ class PosteriorResult:
 
 def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, robust=True,
                      max_seconds=300.0, max_steps=200_000, nwalkers=None, ess_min=400,
-                     rhat_max=1.01, path="auto", n_importance=4000):
+                     rhat_max=1.01, path="auto", n_importance=4000, direction="auto"):
     """Sample the joint posterior of an array calibration.
 
     Parameters
@@ -432,6 +433,10 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
         exact posterior (``psis`` is ``auto``: a failed check is never ignored).
     n_importance : int
         Draws S of the approximation checked by PSIS.
+    direction : {"auto", "uniform", "conditional", "acg"}
+        The field direction's density (:mod:`bayescal.bayes.direction`): ``auto`` is
+        ``conditional`` (the likelihood given the epochs' directions) where the centre
+        calibration's directions cover less than 90 % of the sphere, uniform otherwise.
 
     Returns
     -------
@@ -511,7 +516,14 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
     mm, phi_map, cov, weights = c["mm"], c["phi_map"], c["cov"], c["weights"]
     off, M = c["off"], c["M"]
     rng = np.random.default_rng(seed)
-    exact = ExactModel(x, F, ref, (off, M), free, fprior, priors, epoch_weights=weights)
+    # the field direction's density: learnt from the data where the attitudes cover part of
+    # the sphere (bayescal.bayes.direction), uniform on a full one
+    dmode = direction
+    if dmode == "auto":
+        dmode = ("conditional" if partial_coverage(calibrated_directions(x, off, M, c["sig"]))
+                 else "uniform")
+    exact = ExactModel(x, F, ref, (off, M), free, fprior, priors, epoch_weights=weights,
+                       direction=dmode)
     normal = planar_normal(x, ref, weights)
     model = exact if normal is None else ExactModel(x, F, ref, (off, M), free, fprior, priors,
                                                     epoch_weights=weights, planar_normal=normal)
@@ -559,6 +571,7 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
         "psis_khat_collapsed": (None if imp.collapsed is None or not np.isfinite(imp.collapsed.khat)
                                 else round(imp.collapsed.khat, 3)),
         "field_model": "planar" if model.planar else "sphere",
+        "direction_density": "circle" if model.planar else exact.direction,
         "robust": {"enabled": bool(robust), "downweighted_epochs": n_down,
                    "student_t_nu": NU, "outlier_p": OUTLIER_P},
         "sensor_type_chosen": resolution.sensor_type_chosen,

@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from bayescal.bayes.direction import ACGDirections, ConditionalDirections, acg_profile
 from bayescal.bayes.model import CentredModel, Layout
 
 __all__ = ["ExactModel"]
@@ -93,10 +94,15 @@ class ExactModel(CentredModel):
         The turning axis as the reference's raw plane normal: the field model of
         a planar turn (:mod:`bayescal.bayes.planar`) with one more parameter,
         the field's component beta along the axis (last); the sphere otherwise.
+    direction : {"uniform", "acg"}
+        The field direction's density on the sphere: uniform, or the profiled angular
+        central Gaussian learnt from the data (:mod:`bayescal.bayes.direction`; its
+        per-epoch sum makes the cost grow with N). Ignored on a planar turn.
     """
 
     def __init__(self, readings, F, ref, centre, free_field, field_prior, priors,
-                 epoch_weights=None, chunk=20000, planar_normal=None):
+                 epoch_weights=None, chunk=20000, planar_normal=None, direction="uniform",
+                 anchor=None):
         x = np.asarray(readings, float)
         N, S, _ = x.shape
         self.N, self.S, self.ref = N, S, ref
@@ -132,11 +138,16 @@ class ExactModel(CentredModel):
         f = np.asarray(F, float) / self.F0
         Suu = np.zeros((d, d))
         Psi = np.zeros((m + 2, m + 2))
+        self.direction = direction if not self.planar else "uniform"
+        self.anchor = (self.Oc, self.Mc) if anchor is None else anchor
+        us = []
         for c0 in range(0, N, chunk):
             sl = slice(c0, c0 + chunk)
             xr, u = self._u(x[sl])
             ww = w[sl]
             Suu += (u * ww[:, None]).T @ u
+            if self.direction == "acg":
+                us.append(u)
             n = len(u)
             psi = np.empty((n, m + 2))
             psi[:, 0] = 1.0
@@ -149,6 +160,9 @@ class ExactModel(CentredModel):
             psi[:, 2:] = u[:, self._iu[0]] * u[:, self._iu[1]]
             Psi += (psi * q[:, None]).T @ psi
         self.Suu, self.Psi = Suu, Psi
+        self.directions = ACGDirections(np.vstack(us), w) if us else None
+        if self.direction == "conditional":
+            self.directions = ConditionalDirections(x, self.anchor, self.F0, w)
         self._x = x
         self._F = np.asarray(F, float)
         self._f = f
@@ -158,7 +172,8 @@ class ExactModel(CentredModel):
         """The same posterior with its moments about another centre (rounding only changes)."""
         return ExactModel(self._x, self._F, self.ref, (offsets, matrices), self.free_field,
                           self.field_prior, self.priors, epoch_weights=self.epoch_weights,
-                          planar_normal=self.normal if self.planar else None)
+                          planar_normal=self.normal if self.planar else None,
+                          direction=self.direction, anchor=self.anchor)
 
     # ----------------------------------------------------------------- parameters
     def unpack(self, theta):
@@ -311,7 +326,12 @@ class ExactModel(CentredModel):
         ssq = np.sum((c @ self.Psi) * c, axis=1) / f**2
         scal = -0.5 * Wt * (ssq + ax)
         _, logdet = np.linalg.slogdet(M)
-        return rel + scal + self.n_eff * logdet.sum(axis=1) + self._norm(s, Wt, F, fh)
+        out = rel + scal + self.n_eff * logdet.sum(axis=1) + self._norm(s, Wt, F, fh)
+        if self.direction == "acg":
+            out = out + self.directions.log_density(G)
+        elif self.direction == "conditional":
+            out = out + self.directions.log_density(off, M)
+        return out
 
     def _support(self, th, M, sig, F):
         ok = np.all(np.isfinite(th), axis=1)
@@ -338,6 +358,19 @@ class ExactModel(CentredModel):
                           + self.log_prior(off[k], M[k], sig[k], F[k]))
         out[~np.isfinite(out)] = -np.inf
         return out if np.ndim(theta) == 2 else float(out[0])
+
+    def _conditional_naive(self, x, off, M, om):
+        """``-sum_k w_k log J_k`` of :class:`ConditionalDirections`, epoch by epoch."""
+        Oa, Ma = self.anchor
+        v = np.einsum("sab,nsb->na", Ma, x - Oa[None]) / (self.S * self.F0)
+        g = np.einsum("sab,wnsb->wna", Ma, x[None] - off[:, None]) / (self.S * self.F0)
+        K = np.mean(Ma[None] @ np.linalg.inv(M), axis=1)
+        f = np.linalg.solve(K[:, None], g[..., None])[..., 0]   # the field of the mean reading
+        vn = np.linalg.norm(v, axis=1)
+        proj = np.einsum("wna,na->wn", np.einsum("wab,wnb->wna", K, f), v) / vn
+        _, ld = np.linalg.slogdet(K)
+        logj = np.log(proj) - ld[:, None] - 1.5 * np.log(np.sum(f * f, axis=2))
+        return -(logj @ om)
 
     def log_prob_naive(self, theta, block=8):
         """The same log posterior evaluated epoch by epoch from the raw readings.
@@ -377,5 +410,9 @@ class ExactModel(CentredModel):
             with np.errstate(all="ignore"):
                 v = (rel + scal + self.n_eff * logdet.sum(axis=1) + self._norm(s, Wt, F, fh)
                      + self.log_prior(off, M, sig, F))
+                if self.direction == "acg":
+                    v = v + acg_profile(bbar, om, iters=1000, tol=1e-13)[0]
+                elif self.direction == "conditional":
+                    v = v + self._conditional_naive(x, off, M, om)
             out[sl] = np.where(ok & np.isfinite(v), v, -np.inf)
         return out if np.ndim(theta) == 2 else float(out[0])

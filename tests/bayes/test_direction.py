@@ -1,0 +1,111 @@
+"""The field-direction density: exactness of the new terms and the bias they remove."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+from bayescal.bayes.direction import acg_profile
+from bayescal.bayes.exact import ExactModel
+from bayescal.bayes.priors import priors_for
+from bayescal.io.arrayfile import read_array
+from bayescal.simulate import draw_errors, simulate
+
+
+@pytest.fixture(scope="module")
+def cross(request):
+    return read_array(request.config.rootpath / "data" / "cross4-demo.toml")
+
+
+def _tilted(cross, n, tilt, seed):
+    rng = np.random.default_rng(seed)
+    errors = draw_errors(4, cross.ref_index, "mems", noise_nT=None, rng=rng, ranges="mems")
+    noise = np.array([e.noise_nT for e in errors])
+    s = simulate(cross, n=n, noise_nT=noise, attitudes="tilt30", seed=seed, errors=errors,
+                 tilt_deg=tilt)
+    return s, s.recording.stacked(cross.names), noise
+
+
+def _models(cross, s, x, direction):
+    F0 = cross.field.total()
+    return ExactModel(x, np.full(len(x), F0), cross.ref_index,
+                      (s.truth.offsets, s.truth.matrices), True, (F0, cross.field.sd_nT),
+                      [priors_for("mems")] * 4, direction=direction)
+
+
+def test_acg_profile_recovers_a_known_density():
+    """Tyler's fixed point: the ACG's shape matrix from its own draws, and a uniform sphere ~ I."""
+    rng = np.random.default_rng(0)
+    L = np.diag([4.0, 1.0, 0.25])
+    v = rng.multivariate_normal(np.zeros(3), L, size=20000)
+    _, Lh = acg_profile(v[None], np.ones(len(v)))
+    np.testing.assert_allclose(Lh[0], L, atol=0.08)
+    u = rng.standard_normal((20000, 3))
+    lp, Lu = acg_profile(u[None], np.ones(len(u)))
+    np.testing.assert_allclose(Lu[0], np.eye(3), atol=0.05)
+    assert 0 <= lp[0] < 10    # a profile over 5 parameters gains ~chi2(5)/2 on uniform data
+
+
+@pytest.mark.parametrize("direction", ["acg", "conditional"])
+def test_direction_terms_equal_epoch_by_epoch(cross, direction):
+    """Moments (plus the per-epoch direction sum) against the raw per-epoch density."""
+    s, x, noise = _tilted(cross, 600, 30.0, seed=3)
+    ex = _models(cross, s, x, direction)
+    th0 = ex.pack(s.truth.offsets, s.truth.matrices, noise, cross.field.total())
+    rng = np.random.default_rng(1)
+    for step in (1e-4, 1e-2):
+        th = th0 + rng.standard_normal((6, ex.ndim)) * step * np.maximum(1.0, np.abs(th0))
+        a, b = ex.log_prob(th), ex.log_prob_naive(th)
+        assert np.all(np.isfinite(a))
+        # the ACG's warm-started fixed point is converged to ~1e-3 log units
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-6 if direction == "conditional" else 0.05)
+    # the moments' centre changes rounding only (the conditioning anchor is kept)
+    ex2 = ex.recentred(s.truth.offsets + 300.0, s.truth.matrices * 1.01)
+    np.testing.assert_allclose(ex2.log_prob(th0[None]), ex.log_prob(th0[None]),
+                               atol=1e-6 if direction == "conditional" else 0.05)
+
+
+def _mode_z(ex, th0):
+    """The posterior mode's distance from the truth in Laplace sds, and its log-density gain."""
+    D = len(th0)
+    h = np.abs(th0) * 1e-5 + 1e-4
+    E = np.eye(D) * h
+    pts = [th0 + a * E[i] + b * E[j] for i in range(D) for j in range(D)
+           for a, b in ((1, 1), (1, -1), (-1, 1), (-1, -1))]
+    v = ex.log_prob(np.array(pts)).reshape(D, D, 4)
+    H = (v[..., 0] - v[..., 1] - v[..., 2] + v[..., 3]) / (4 * h[:, None] * h[None])
+    C = np.linalg.inv(-(H + H.T) / 2)
+    Lc = np.linalg.cholesky(C)
+
+    def fg(z):
+        e = np.eye(D) * 1e-4
+        vv = -ex.log_prob(th0 + np.vstack([z + e, z - e, z[None]]) @ Lc.T)
+        return vv[-1], (vv[:D] - vv[D:2 * D]) / 2e-4
+
+    z = np.zeros(D)
+    for _ in range(2):
+        z = minimize(fg, z, jac=True, method="BFGS", options={"gtol": 1e-4}).x
+    th = th0 + Lc @ z
+    return (th - th0) / np.sqrt(np.diag(C)), float(ex.log_prob(th) - ex.log_prob(th0))
+
+
+def test_conditional_direction_removes_the_partial_turn_bias(cross):
+    """A MEMS cross turned +-30 deg, 3000 epochs: with the uniform direction density the mode
+    is several posterior sds off the truth along the weakly determined directions and beats
+    it by far more than the chi2(D)/2 ~ D/2 of an unbiased fit; given the directions it is
+    within the sampling scatter."""
+    s, x, noise = _tilted(cross, 3000, 30.0, seed=5)
+    out = {}
+    for direction in ("uniform", "conditional"):
+        ex = _models(cross, s, x, direction)
+        th0 = ex.pack(s.truth.offsets, s.truth.matrices, noise, cross.field.total())
+        out[direction] = _mode_z(ex, th0)
+    D = len(th0)
+    cal = np.concatenate([np.r_[ex.layout.offset[i], ex.layout.matrix[i]] for i in range(4)])
+    zu, gain_u = out["uniform"]
+    zc, gain_c = out["conditional"]
+    # measured: uniform max |z| 7.3 (z offsets and scales), gain 59; conditional 2.1, 35
+    assert np.max(np.abs(zu[cal])) > 5.0 and gain_u > D / 2 + 5 * np.sqrt(D / 2)
+    assert np.max(np.abs(zc[cal])) < 3.5 and np.sqrt(np.mean(zc[cal] ** 2)) < 1.5
+    assert gain_c < D / 2 + 3 * np.sqrt(D / 2)
