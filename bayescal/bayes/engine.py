@@ -520,7 +520,9 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
     # the sphere (bayescal.bayes.direction), uniform on a full one
     dmode = direction
     if dmode == "auto":
-        dmode = ("conditional" if partial_coverage(calibrated_directions(x, off, M, c["sig"]))
+        ev = slice(None, None, max(1, len(x) // 20000))   # evenly spread, for the cells
+        dmode = ("conditional" if partial_coverage(calibrated_directions(x[ev], off, M,
+                                                                         c["sig"]))
                  else "uniform")
     exact = ExactModel(x, F, ref, (off, M), free, fprior, priors, epoch_weights=weights,
                        direction=dmode)

@@ -36,6 +36,11 @@ evaluation costs the same for 1,000 or 1,000,000 epochs.
 :meth:`ExactModel.log_prob_naive` evaluates the same density epoch by epoch
 from the raw readings (no centre, no moments), for tests and the benchmark.
 
+The uniform direction density biases a partial turn (method.md section 11):
+``direction="conditional"`` adds the likelihood's conditioning on each epoch's
+field direction and ``"acg"`` a profiled angular central Gaussian density
+(:mod:`bayescal.bayes.direction`); both are per-epoch sums (cost ~ N).
+
 Parameters (one flat vector per walker, :class:`bayescal.bayes.model.Layout`
 order): per sensor the offset as ``c_i = M_i O_i`` (nT; then every calibrated
 field ``b_ik = M_i x_ik - c_i`` is linear in the parameters, so the ridges that
