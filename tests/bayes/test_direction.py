@@ -109,3 +109,49 @@ def test_conditional_direction_removes_the_partial_turn_bias(cross):
     assert np.max(np.abs(zu[cal])) > 5.0 and gain_u > D / 2 + 5 * np.sqrt(D / 2)
     assert np.max(np.abs(zc[cal])) < 3.5 and np.sqrt(np.mean(zc[cal] ** 2)) < 1.5
     assert gain_c < D / 2 + 3 * np.sqrt(D / 2)
+
+
+@pytest.fixture(scope="module")
+def tilted_pair(tmp_path_factory):
+    from test_exact import PAIR
+
+    p = tmp_path_factory.mktemp("pair") / "pair.toml"
+    p.write_text(PAIR)
+    return read_array(p)
+
+
+def test_sampler_with_the_conditional_density_agrees_with_naive_emcee(tilted_pair):
+    """2 sensors, 80 epochs turned +-30 deg: the engine's exact posterior given the directions
+    (moments plus the per-epoch Jacobian) has the quantiles of a long emcee run on the
+    per-epoch density within Monte Carlo error."""
+    from scipy import stats
+    from test_exact import _columns, _naive_emcee
+
+    from bayescal.bayes.engine import sample_posterior
+    from bayescal.calib.twostage import calibrate_ls
+
+    pair = tilted_pair
+    s = simulate(pair, n=80, noise_nT=1.0, attitudes="tilt30", seed=4, tilt_deg=30.0)
+    x = s.recording.stacked(pair.names)
+    F = np.full(len(x), pair.field.total())
+    ls = calibrate_ls(x, F, pair.ref_index, pair.names)
+    post = sample_posterior(x, F, pair, ls, seed=1, robust=False, max_seconds=60, path="mcmc",
+                            direction="conditional")
+    d = post.diagnostics
+    assert d["converged"] and d["direction_density"] == "conditional"
+    v = post.values
+    ex = ExactModel(x, F, pair.ref_index, (v["offset_nT"].mean(0), v["matrix"].mean(0)), True,
+                    (pair.field.total(), pair.field.sd_nT), [priors_for("fluxgate")] * 2,
+                    direction="conditional")
+    start = ex.pack(v["offset_nT"], v["matrix"], v["noise_nT"], v["field_total_nT"])
+    chain, ess_naive = _naive_emcee(ex, start, 3000, seed=7)
+    naive = _columns(*ex.unpack(chain))
+    mine = _columns(v["offset_nT"], v["matrix"], v["noise_nT"], v["field_total_nT"])
+    assert ess_naive > 2000
+    sd = naive.std(axis=0)
+    ess = min(d["ess_bulk_min"], d["ess_tail_min"])
+    for p in (0.05, 0.5, 0.95):
+        dq = (np.quantile(mine, p, axis=0) - np.quantile(naive, p, axis=0)) / sd
+        mc = (np.sqrt(p * (1 - p)) / stats.norm.pdf(stats.norm.ppf(p))
+              * np.sqrt(1 / ess + 1 / ess_naive))
+        assert np.max(np.abs(dq)) < 4.0 * mc, (p, np.round(dq / mc, 2))
