@@ -406,7 +406,7 @@ class PosteriorResult:
 
 def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, robust=True,
                      max_seconds=300.0, max_steps=200_000, nwalkers=None, ess_min=400,
-                     rhat_max=1.01, path="auto", n_importance=4000, direction="auto"):
+                     rhat_max=1.01, path="auto", n_importance=4000, direction="uniform"):
     """Sample the joint posterior of an array calibration.
 
     Parameters
@@ -433,10 +433,12 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
         exact posterior (``psis`` is ``auto``: a failed check is never ignored).
     n_importance : int
         Draws S of the approximation checked by PSIS.
-    direction : {"auto", "uniform", "conditional", "acg"}
-        The field direction's density (:mod:`bayescal.bayes.direction`): ``auto`` is
-        ``conditional`` (the likelihood given the epochs' directions) where the centre
-        calibration's directions cover less than 90 % of the sphere, uniform otherwise.
+    direction : {"uniform", "auto", "conditional", "acg"}
+        The field direction's density (:mod:`bayescal.bayes.direction`; method.md section
+        11). ``auto`` is ``conditional`` (the likelihood given the epochs' directions) where
+        the centre calibration's directions cover less than 90 % of the sphere, uniform
+        otherwise. The default stays uniform: on the honesty study's partial turns the
+        engine does not yet deliver the unbiased mode the conditional model has.
 
     Returns
     -------
