@@ -96,6 +96,9 @@ def main(argv=None):
     except Exception as exc:  # a bug, not the user's fault: one line unless asked
         return _internal(verb, exc)
     finally:
+        from bayescal.io.outdir import remove_temporaries
+
+        remove_temporaries()
         _signals.restore(old)
 
 

@@ -89,7 +89,9 @@ def algebraic_ellipsoid(x, F, where="sensor"):
                                "(degenerate coverage: rotate through more attitudes)") from None
     w, v = np.linalg.eig(Mred)
     w, v = w.real, v.real
-    pos = np.flatnonzero(w > 0)
+    # the ellipsoid's eigenvalue is the one positive one; on noise-free readings it is zero to
+    # rounding, which can fall either side of zero
+    pos = np.flatnonzero(w > -1e-10 * np.max(np.abs(w)))
     if pos.size == 0:
         raise CalibrationError(f"{where}: no ellipsoid fits the readings (coverage too poor)")
     v1 = v[:, pos[np.argmax(w[pos])]]

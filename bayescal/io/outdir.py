@@ -32,15 +32,16 @@ import errno
 import fcntl
 import json
 import os
+import secrets
 import shutil
 import signal
-import tempfile
 import threading
 
 from bayescal.errors import InputError
 
 __all__ = ["COMMIT", "MANIFEST", "RUN_FILES", "STAGING", "STALE_FILES", "OutputFolder",
-           "atomic_path", "check_outputs", "read_manifest", "same_file", "settle"]
+           "atomic_path", "check_outputs", "read_manifest", "remove_temporaries", "same_file",
+           "settle"]
 
 #: The files a calibrate run writes into its folder.
 RUN_FILES = ("calibration.json", "posterior.nc", "report.pdf")
@@ -75,22 +76,44 @@ def atomic_path(path):
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
     base = os.path.basename(path)
+    tmp = None
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f"{_TMP_PREFIX}{base}-", dir=folder)
-        os.close(fd)
-        mask = os.umask(0o022)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)  # mkstemp's 0600 would make every output private
-    except OSError as exc:
-        raise InputError(f"cannot write: {_why(exc)}", path) from None
-    try:
+        # the name is chosen before the file exists, inside the try: an interrupt at any
+        # moment (even between creating the file and using it) leaves nothing behind
+        for _ in range(100):
+            tmp = os.path.join(folder, f"{_TMP_PREFIX}{base}-{secrets.token_hex(4)}")
+            _LIVE.add(tmp)
+            try:   # mode 0666 less the umask, as any other output file
+                os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+                break
+            except FileExistsError:
+                continue
         yield tmp
         os.replace(tmp, path)
     except OSError as exc:
         raise InputError(f"cannot write: {_why(exc)}", path) from None
     finally:
+        if tmp is not None:
+            with contextlib.suppress(OSError):
+                os.remove(tmp)
+            _LIVE.discard(tmp)
+
+
+#: Temporary files of :func:`atomic_path` not yet renamed or removed.
+_LIVE = set()
+
+
+def remove_temporaries():
+    """Remove every temporary file of :func:`atomic_path` still on disk.
+
+    The command line calls it on its way out: an interrupt that lands where a
+    ``with atomic_path(...)`` block cannot run its own clean-up (inside the
+    context manager's machinery) still leaves nothing behind.
+    """
+    for tmp in list(_LIVE):
         with contextlib.suppress(OSError):
             os.remove(tmp)
+        _LIVE.discard(tmp)
 
 
 def atomic_write_text(path, text):

@@ -139,6 +139,14 @@ def test_full_sampler_agrees_with_naive_per_epoch_emcee(pair_case, path):
     mine = _columns(v["offset_nT"], v["matrix"], v["noise_nT"], v["field_total_nT"])
     sd = naive.std(axis=0)
     ess = min(d["ess_bulk_min"], d["ess_tail_min"])
+    if path == "mcmc":
+        # emcee's walkers are not independent chains: the integrated autocorrelation time of
+        # the draws gives the honest Monte Carlo error where ArviZ's ESS is optimistic
+        import emcee
+
+        a = mine.reshape(post[path].chains, -1, mine.shape[1]).transpose(1, 0, 2)
+        tau = np.max(emcee.autocorr.integrated_time(a, quiet=True, tol=0))
+        ess = min(ess, a.shape[0] * a.shape[1] / tau)
     for p in (0.05, 0.5, 0.95):
         dq = (np.quantile(mine, p, axis=0) - np.quantile(naive, p, axis=0)) / sd
         # Monte Carlo sd of a quantile in posterior sds: sqrt(p (1 - p) / ESS) / phi(z_p)

@@ -138,3 +138,30 @@ def test_check_outputs_by_path_symlink_and_hard_link(tmp_path):
         check_outputs({"-o": d / "posterior.nc"}, {"OUTDIR": d})
     with pytest.raises(InputError, match="RECORDING"):
         check_outputs([("-o", d, "folder")], {"RECORDING": d / "report.pdf"})
+
+
+def test_an_interrupt_while_the_temporary_is_created_leaves_nothing(tmp_path, monkeypatch):
+    import bayescal.io.outdir as od
+
+    real = od.os.close
+
+    def interrupted(fd):
+        real(fd)
+        raise KeyboardInterrupt          # the file exists, nothing has used it yet
+
+    monkeypatch.setattr(od.os, "close", interrupted)
+    with pytest.raises(KeyboardInterrupt), od.atomic_path(tmp_path / "out.csv"):
+        pass
+    monkeypatch.undo()
+    assert os.listdir(tmp_path) == []
+
+
+def test_the_command_line_removes_a_temporary_its_block_could_not(tmp_path):
+    """An interrupt inside the context manager's own machinery: remove_temporaries cleans up."""
+    import bayescal.io.outdir as od
+
+    cm = od.atomic_path(tmp_path / "out.csv")
+    tmp = cm.__enter__()                 # never exited, as when the interrupt lands in __exit__
+    assert os.path.exists(tmp) and os.path.basename(tmp).startswith(".bayescal-tmp-out.csv-")
+    od.remove_temporaries()
+    assert os.listdir(tmp_path) == []
