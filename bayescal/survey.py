@@ -19,6 +19,15 @@ calibrated component ``s1_x_lo``, ``s1_x_hi``...; the magnitude ``s1_F`` with
 ``_cal_sd`` (calibration part) and ``_noise_sd`` (noise part). Calibrated
 values and bands are rounded to the data's precision (the decimals of the
 sensor columns; the tensor to that over the largest operator weight).
+
+A calibration whose chosen model has correction terms (nonlinearity,
+temperature, eddy currents; :mod:`bayescal.bayes.surveyterms`) has them
+subtracted from the raw readings of each block before the offset and matrix,
+their coefficients' uncertainty in the calibration part of the bands. The
+eddy-current term's ``dx/dt`` needs each block's neighbour epochs: each block
+then travels with the last few rows of the block before it and the first few
+of the one after (:func:`with_neighbours`), so the output does not depend on
+the block size.
 """
 
 from __future__ import annotations
@@ -69,6 +78,7 @@ class ApplyPlan:
     seed: int = 0
     kept_decimals: dict = field(default_factory=dict)   # of the columns kept as read
     check_every: int = 1          # the band check on blocks 0-3 and every this many after
+    terms: object = None          # SurveyTerms (bayescal.bayes.surveyterms) or None
 
     def checks(self, index):
         """True when block ``index`` gets the band check."""
@@ -132,8 +142,10 @@ def output_columns(sensors, extra, has_f_ref, tensor, field_bands=True, cal_sd=T
     return cols
 
 
-def process_block(block, plan):
+def process_block(block, plan, context=None):
     """Parse, calibrate, band and format one block (runs on a worker or here).
+
+    ``context``: the block's neighbour rows (:func:`with_neighbours`), or None.
 
     Returns
     -------
@@ -142,10 +154,74 @@ def process_block(block, plan):
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(1):          # small matrix products: BLAS threads only contend
-        return _process_block(block, plan)
+        return _process_block(block, plan, context)
 
 
-def _process_block(block, plan):
+#: Rows of each neighbour block that travel with a block (the nearest good one is used).
+NEIGHBOUR_ROWS = 8
+
+
+def with_neighbours(blocks, rows=NEIGHBOUR_ROWS):
+    """Yield ``(block, (before, after))``: each block with a few rows of its neighbours.
+
+    ``before`` is a :class:`~bayescal.io.stream.Block` of the last ``rows`` rows
+    of the block before, ``after`` of the first ``rows`` of the block after
+    (None at the survey's ends). One block is held back until the next is read.
+    """
+    prev, cur = None, None
+    for b in blocks:
+        if cur is not None:
+            yield cur, (prev, _edge(b, rows, head=True))
+            prev = _edge(cur, rows, head=False)
+        cur = b
+    if cur is not None:
+        yield cur, (prev, None)
+
+
+def _edge(block, rows, head):
+    """The first (``head``) or last ``rows`` rows of a block, as a small block."""
+    from bayescal.io.stream import Block
+
+    if block.columns is not None:
+        sl = slice(0, rows) if head else slice(-rows, None)
+        return Block(index=-1, first_line=0, columns={c: v[sl] for c, v in block.columns.items()})
+    raw = block.raw if block.raw is not None else (block.text or "").encode()
+    if head:
+        cut = 0
+        for _ in range(rows):
+            j = raw.find(b"\n", cut)
+            if j < 0:
+                cut = len(raw)
+                break
+            cut = j + 1
+        return Block(index=-1, first_line=0, raw=raw[:cut])
+    start = len(raw.rstrip(b"\n"))
+    for _ in range(rows):
+        start = raw.rfind(b"\n", 0, start)
+        if start < 0:
+            break
+    return Block(index=-1, first_line=0, raw=raw[start + 1:])
+
+
+def _neighbour(edge, plan, t, before):
+    """``(t, readings (S, 3))`` of the good row of ``edge`` nearest the block, or None."""
+    if edge is None:
+        return None
+    try:
+        ch = parse_block(edge, plan.header, plan.sensors, plan.path, True, plan.saturation)
+    except InputError:        # not text: the block itself says so when it is read
+        return None
+    if not ch.n:
+        return None
+    te = ch.data["t"]
+    ok = np.flatnonzero(te < t[0]) if before else np.flatnonzero(te > t[-1])
+    if not len(ok):
+        return None
+    j = int(ok[-1] if before else ok[0])
+    return float(te[j]), ch.readings(plan.sensors)[j]
+
+
+def _process_block(block, plan, context=None):
     """:func:`process_block` without touching the BLAS threads (the caller limits them)."""
     ch = parse_block(block, plan.header, plan.sensors, plan.path, plan.skip_bad,
                      plan.saturation)
@@ -155,7 +231,14 @@ def _process_block(block, plan):
                            block.nbytes)
     x = ch.readings(plan.sensors)
     m = plan.model
-    ev = m.evaluate(x, tensor=m.W is not None)
+    var = None
+    if plan.terms is not None and plan.terms.sensors:   # the chosen terms, before O and M
+        t = ch.data["t"]
+        nb = ((_neighbour(context[0], plan, t, True), _neighbour(context[1], plan, t, False))
+              if context is not None else (None, None))
+        delta, var = plan.terms.correction(x, t, ch.data, *nb)
+        x = x - delta
+    ev = m.evaluate(x, tensor=m.W is not None, extra_var=var)
     worst, checked = 0.0, 0
     if plan.checks(block.index) and m.draws:
         k = np.unique(np.linspace(0, n - 1, min(plan.check_epochs, n)).astype(int))
@@ -230,8 +313,11 @@ def make_plan(cal, draws, reader, level=90.0, n_draws=None, seed=0, field_bands=
     blocks : iterator
         The rest of the blocks.
     """
+    from bayescal.bayes.surveyterms import survey_terms
+
     op, _ = tensor_operator_or_none(cal.positions)
     model = band_model(cal, draws, n_draws=n_draws, seed=seed, level=level, operator=op)
+    terms = survey_terms(cal.diagnostics or {}, list(cal.names), reader.header)
     blocks = reader.blocks()
     first = next(blocks, None)
     fd, kept = 1, {}
@@ -256,7 +342,8 @@ def make_plan(cal, draws, reader, level=90.0, n_draws=None, seed=0, field_bands=
                      kind=out_kind, check=draws if model.draws else None,
                      check_epochs=check_epochs, n_draws=n_draws, seed=seed,
                      kept_decimals=kept,
-                     check_every=max(1, round(check_spacing / reader.block_rows)))
+                     check_every=max(1, round(check_spacing / reader.block_rows)),
+                     terms=terms)
     return plan, first, blocks
 
 
@@ -300,17 +387,20 @@ def apply_survey(plan, first, blocks, out_path, metadata, client=None, progress=
                           note=f"block {res.index + 1}, {summary.epochs:,} epochs")
 
     def all_blocks():
-        if first is not None:
-            yield first
-        yield from blocks
+        gen = [first] if first is not None else []
+        gen = _chain(gen, blocks)
+        if plan.terms is not None and plan.terms.eddy:   # dx/dt at a block's ends
+            yield from with_neighbours(gen)
+        else:
+            yield from ((b, None) for b in gen)
 
     with ChunkWriter(out_path, metadata, plan.columns) as w:
         if client is None and threads <= 1:
             from threadpoolctl import threadpool_limits
 
             with threadpool_limits(1):
-                for b in all_blocks():
-                    take(_process_block(b, plan))
+                for b, ctx in all_blocks():
+                    take(_process_block(b, plan, ctx))
         elif client is None:
             _run_on_threads(threads, plan, all_blocks(), take)
         else:
@@ -318,6 +408,11 @@ def apply_survey(plan, first, blocks, out_path, metadata, client=None, progress=
         check_min_rows(summary.epochs, plan.path, len(summary.skipped))
     summary.skipped.sort()
     return summary
+
+
+def _chain(*its):
+    for it in its:
+        yield from it
 
 
 def _run_on_threads(threads, plan, blocks, take):
@@ -328,8 +423,8 @@ def _run_on_threads(threads, plan, blocks, take):
 
     with threadpool_limits(1), ThreadPoolExecutor(threads) as pool:
         pending = []
-        for b in blocks:
-            pending.append(pool.submit(_process_block, b, plan))
+        for b, ctx in blocks:
+            pending.append(pool.submit(_process_block, b, plan, ctx))
             while len(pending) > threads:
                 take(pending.pop(0).result())
         while pending:
@@ -346,8 +441,8 @@ def _run_on_client(client, plan, blocks, take, in_flight=None):
         in_flight = max(2, 2 * nw)
     [plan_f] = client.scatter([plan], broadcast=True)
     pending = []
-    for b in blocks:
-        pending.append(client.submit(process_block, b, plan_f, pure=False))
+    for b, ctx in blocks:
+        pending.append(client.submit(process_block, b, plan_f, ctx, pure=False))
         while len(pending) >= in_flight:
             take(pending.pop(0).result())
     while pending:

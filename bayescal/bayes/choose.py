@@ -16,11 +16,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bayescal.bayes.selection import select_model
-from bayescal.bayes.terms import SensorData, applicable_terms
+from bayescal.bayes.terms import TERMS, SensorData, applicable_terms
 from bayescal.calib.result import derived_quantities
 
 __all__ = ["FEATURE_WORDS", "ModelChoice", "choose_models", "chosen_correction", "needs",
-           "one_sensor_posterior", "sensor_data"]
+           "one_sensor_posterior", "sensor_data", "temperature_column"]
 
 #: Below this many epochs a sensor keeps the seed paper's model (LOO has little to go on).
 MIN_EPOCHS = 200
@@ -44,14 +44,24 @@ class ModelChoice:
     warnings: list = field(default_factory=list)
 
 
+def temperature_column(columns, names, i):
+    """The temperature column of sensor ``i`` among ``columns``: ``<name>_temp_C``, ``temp_C``.
+
+    Returns
+    -------
+    str or None
+    """
+    for key in (f"{names[i]}_temp_C", "temp_C"):
+        if key in columns:
+            return key
+    return None
+
+
 def sensor_data(recording, names, i, F, f_known, field_sd):
     """The :class:`~bayescal.bayes.terms.SensorData` of sensor ``i`` of a recording."""
     x = recording.stacked(names)[:, i]
-    temp = None
-    for key in (f"{names[i]}_temp_C", "temp_C"):
-        if key in recording.extra:
-            temp = np.asarray(recording.extra[key], float)
-            break
+    key = temperature_column(recording.extra, names, i)
+    temp = None if key is None else np.asarray(recording.extra[key], float)
     return SensorData(x=x, t=np.asarray(recording.t, float), F=np.asarray(F, float),
                       f_known=f_known, field_sd=field_sd, temperature=temp)
 
@@ -122,6 +132,11 @@ def choose_models(recording, array, priors, F, f_known, seed_offsets, seed_upper
                    "khat": round(post.khat, 3), "converged": post.converged,
                    "coefficients": _coefficients(sel), "seconds": round(sel.seconds, 2)}
         diag[s]["needs"] = needs(sel.chosen)
+        # the normalisation the chosen terms took from this recording: apply evaluates the
+        # same corrections on a survey (bayescal.bayes.surveyterms)
+        diag[s]["term_constants"] = {t: TERMS[t].constants(data) for t in sel.chosen.terms}
+        if "temperature" in sel.chosen.terms:
+            diag[s]["temperature_column"] = temperature_column(recording.extra, names, i)
         if sel.chosen.name != "base":
             base = next(r for r in sel.table if r["model"] == "base")
             warns.append(
@@ -277,10 +292,13 @@ def term_names(model):
     return [p for p in str(model).split("+") if p in TERMS]
 
 
-def _sensor_delta(recording, names, i, model, coef, g):
-    """Sensor ``i``'s corrections (N, 3) in the recording's units, the terms at ``coef``."""
-    from bayescal.bayes.terms import TERMS
+def _sensor_delta(recording, names, i, model, coef, g, constants=None):
+    """Sensor ``i``'s corrections (N, 3) in the recording's units, the terms at ``coef``.
 
+    ``constants`` (term to its normalisation, as stored in ``calibration.json``) where
+    given, else each term's normalisation of this recording (the same numbers for the
+    calibration's own recording).
+    """
     F = recording.f_ref if recording.f_ref is not None else np.full(recording.n, 5e4)
     data = sensor_data(recording, names, i, F, recording.f_ref is not None, 0.0)
     if g != 1.0:   # the terms were fitted to the readings scaled by g
@@ -292,7 +310,9 @@ def _sensor_delta(recording, names, i, model, coef, g):
         term = TERMS[t]
         beta = np.array([float((coef.get(f"{t}.{lab}") or {}).get("mean", 0.0))
                          for lab in term.labels])
-        delta += np.einsum("p,npa->na", beta, term.features(data))
+        k = (constants or {}).get(t)
+        f = term.features(data) if k is None else term.features_at(data, k)
+        delta += np.einsum("p,npa->na", beta, f)
     return delta / g
 
 
@@ -338,7 +358,7 @@ def chosen_correction(diagnostics, recording, names, factor=None):
         for s, m in terms.items():
             i = names.index(s)
             delta[:, i] = _sensor_delta(recording, names, i, m, sel[s].get("coefficients") or {},
-                                        g)
+                                        g, sel[s].get("term_constants"))
         label = "; ".join(f"{s}: {'+'.join(term_names(m))}" for s, m in terms.items())
         return delta, np.zeros(len(names)), f"base, with {label} subtracted (plug-in)"
     chosen = str(diagnostics.get("chosen_model") or "base")
@@ -351,5 +371,5 @@ def chosen_correction(diagnostics, recording, names, factor=None):
     c = float((coef.get("fref_offset_nT") or {}).get("mean", 0.0))
     if not term_names(chosen) and c == 0.0:
         return None
-    delta = _sensor_delta(recording, names, 0, chosen, coef, g)
+    delta = _sensor_delta(recording, names, 0, chosen, coef, g, info.get("term_constants"))
     return delta[:, None, :], np.array([c]), chosen

@@ -85,7 +85,7 @@ class BandModel:
         """The standard normal quantile of the band's upper edge."""
         return _upper_quantile(self.level)
 
-    def evaluate(self, readings, tensor=True):
+    def evaluate(self, readings, tensor=True, extra_var=None):
         """Point values, bands and sd parts of one block of raw readings.
 
         Parameters
@@ -93,6 +93,11 @@ class BandModel:
         readings : ndarray (n, S, 3)
         tensor : bool
             Also the tensor (needs ``W``).
+        extra_var : ndarray (n, S, 3) or None
+            A further variance of each reading, independent per axis and of the
+            draws (the uncertainty of correction terms already subtracted from
+            ``readings``): taken through the point matrix into the calibration
+            part of every band (``M diag(v) M^T``).
 
         Returns
         -------
@@ -119,6 +124,9 @@ class BandModel:
             else:
                 np.multiply(xt[:, k], xt[:, l], out=zz[:, r])
         c6 = Cr @ zz + nMMt                                            # (S, 6, n) + noise
+        if extra_var is not None:
+            vt = np.ascontiguousarray(np.asarray(extra_var, float).transpose(1, 2, 0))
+            c6 += self._mm() @ vt                                      # (S, 6, 3) @ (S, 3, n)
         zq = self.z
         sd_f = np.sqrt(np.maximum(c6[:, [0, 3, 5]], 0.0))             # (a, a) in triu order
         T3 = (2, 0, 1)                                                 # (S, 3, n) -> (n, S, 3)
@@ -138,6 +146,8 @@ class BandModel:
             G = fields.reshape(n, 3 * S) @ self.W.T
             mG = y @ self._constants()[6]
             var_G = self._var_G(y)
+            if extra_var is not None:
+                var_G = var_G + np.asarray(extra_var, float).reshape(n, 3 * S) @ self._wm2()
             cal_sd = np.sqrt(np.maximum(var_G, 0.0))
             sd = np.sqrt(var_G + self.noise_sd_G[None] ** 2)
             out.update(G=G, G_lo=mG - zq * sd, G_hi=mG + zq * sd,
@@ -163,6 +173,17 @@ class BandModel:
                                      keepdims=True)], axis=1).T      # (3S + 1, 6)
             self.cache = (k4, l4, a3, c3, Cr, nMMt, mV)
         return self.cache
+
+    def _mm(self):
+        """``M[a, b] M[c, b]`` per sensor over the distinct ``(a, c)``: (S, 6, 3)."""
+        a3, c3 = np.triu_indices(3)
+        return self.point_M[:, a3, :] * self.point_M[:, c3, :]
+
+    def _wm2(self):
+        """``(W_j M_s)[b]^2``: the tensor's variance per unit variance of each reading, (3S, 6)."""
+        S = len(self.names)
+        WM = np.einsum("jsa,sab->jsb", self.W.reshape(6, S, 3), self.point_M)
+        return (WM**2).reshape(6, 3 * S).T
 
     def _var_G(self, y):
         """Calibration variance of the six tensor elements at ``y = [x, 1]`` (n, 3S + 1).

@@ -60,6 +60,28 @@ def _sha(path):
     return h.hexdigest()[:16]
 
 
+def _terms_metadata(terms):
+    """The chosen model's terms in the output's metadata; their notes and warnings on stderr."""
+    if terms is None:
+        return {}
+    for w in terms.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    for n in terms.notes:
+        print(f"note: {n}", file=sys.stderr)
+    meta = {"sensor-terms": ("; ".join(terms.applied) + " (subtracted from the raw readings at "
+                             "their posterior means, before the offset and matrix)"
+                             if terms.applied else "none applied")}
+    if terms.applied:
+        meta["sensor-terms-bands"] = ("the calibration part of the bands of the fields, |B| and "
+                                      "the tensor includes the terms' coefficient sds (taken as "
+                                      "independent; their correlations are not stored)")
+    if terms.notes:
+        meta["sensor-terms-notes"] = "; ".join(terms.notes)
+    if terms.warnings:
+        meta["sensor-terms-not-applied"] = "; ".join(terms.warnings)
+    return meta
+
+
 def run(args):
     """Run the verb."""
     from bayescal._status import Progress
@@ -110,6 +132,7 @@ def run(args):
     meta["band-level"] = f"{args.level:g}"
     meta["bands"] = (f"calibration ({m.draws} posterior draws) and noise" if m.draws else
                      "noise only (no posterior draws)")
+    meta.update(_terms_metadata(plan.terms))
     meta["band-columns"] = ("<col>_raw: the reading as recorded; <s>_<axis>_lo/_hi, <s>_F "
                             "(|B|), <s>_F_lo/_hi, G_*_lo/_hi: credible band (calibration + "
                             "noise); G_*_cal_sd: calibration part; G_*_noise_sd: noise part")

@@ -80,3 +80,24 @@ def test_without_draws_the_band_is_noise_only(setup):
     np.testing.assert_allclose((ev["G_hi"] - ev["G_lo"]) / 2, 1.6448536 * m.noise_sd_G[None]
                                .repeat(len(x), 0), rtol=1e-6)
     np.testing.assert_allclose(ev["fields"], cal.correct(x))
+
+
+def test_a_reading_variance_adds_through_the_point_matrix(setup):
+    """``extra_var`` (terms subtracted from the readings): the exact variance of a perturbed
+    reading, the draws' offset and matrix varied together with it."""
+    cal, draws, op, x = setup
+    m = band_model(cal, draws, level=90, operator=op)
+    rng = np.random.default_rng(4)
+    v = rng.uniform(1.0, 25.0, size=x.shape)                          # nT^2 per axis
+    ev0, ev = m.evaluate(x), m.evaluate(x, extra_var=v)
+    # Monte Carlo over the draws and a perturbation e ~ N(0, v) of the reading
+    O, M = draws["offset_nT"], draws["matrix"]
+    e = rng.standard_normal((len(O), *x.shape)) * np.sqrt(v)[None]
+    b = np.einsum("dsab,dnsb->dnsa", M, x[None] + e - O[:, None])
+    g = b.reshape(*b.shape[:2], -1) @ m.W.T
+    np.testing.assert_allclose(ev["G_cal_sd"], g.std(axis=0, ddof=1), rtol=0.1)
+    assert np.all(ev["G_cal_sd"] > ev0["G_cal_sd"])
+    sd_f = (ev["field_hi"] - ev["field_lo"]) / (2 * m.z)
+    sd_f0 = (ev0["field_hi"] - ev0["field_lo"]) / (2 * m.z)
+    exact = np.sqrt(sd_f0**2 + np.einsum("sab,nsb->nsa", cal.matrices**2, v))
+    np.testing.assert_allclose(sd_f, exact, rtol=1e-9)

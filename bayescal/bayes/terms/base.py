@@ -57,8 +57,14 @@ class Term:
     about : str
         One line for reports.
     n_params : int
-    features : callable
-        ``features(data) -> ndarray (N, n_params, 3)``: the correction is
+    constants : callable
+        ``constants(data) -> dict``: the normalisation the features take from the
+        data they are fitted to (JSON-ready floats and lists of floats; e.g. an
+        axis's centre and half range), stored in ``calibration.json`` so that
+        the same correction can be evaluated on other data (a survey).
+    features_at : callable
+        ``features_at(data, constants) -> ndarray (N, n_params, 3)``: the
+        features of ``data`` under a fixed normalisation. The correction is
         ``delta_k = sum_p beta_p * features[k, p]`` (raw nT), linear in the
         coefficients ``beta`` (so the Jacobian is the features themselves).
     prior_sd : callable
@@ -72,7 +78,12 @@ class Term:
     name: str
     about: str
     n_params: int
-    features: object
+    constants: object
+    features_at: object
     prior_sd: object
     applicable: object
     labels: tuple = ()
+
+    def features(self, data):
+        """The features of ``data`` normalised by ``data`` itself (the calibration's)."""
+        return self.features_at(data, self.constants(data))

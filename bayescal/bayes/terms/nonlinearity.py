@@ -7,14 +7,24 @@ from bayescal.bayes.terms.base import Term
 __all__ = ["NONLINEARITY"]
 
 
-def _features(data):
+def _constants(data):
+    """Each axis's centre and half range, and the mean of its squared normalised reading."""
     x = np.asarray(data.x, float)
     c = 0.5 * (x.max(axis=0) + x.min(axis=0))
     h = np.maximum(0.5 * (x.max(axis=0) - x.min(axis=0)), 1e-9)
-    z = (x - c) / h                        # -1 .. 1 on each axis
+    z = (x - c) / h
+    return {"centre": c.tolist(), "half_range": h.tolist(),
+            "mean_z2": [float(np.mean(z[:, a] ** 2)) for a in range(3)]}
+
+
+def _features_at(data, k):
+    x = np.asarray(data.x, float)
+    c, h = np.asarray(k["centre"], float), np.asarray(k["half_range"], float)
+    m = np.asarray(k["mean_z2"], float)
+    z = (x - c) / h                        # -1 .. 1 on each axis of the calibration recording
     f = np.zeros((len(x), 6, 3))
     for a in range(3):
-        f[:, a, a] = h[a] * (z[:, a] ** 2 - np.mean(z[:, a] ** 2))
+        f[:, a, a] = h[a] * (z[:, a] ** 2 - m[a])
         f[:, 3 + a, a] = h[a] * z[:, a] ** 3
     return f
 
@@ -26,6 +36,6 @@ def _prior_sd(data, priors):
 NONLINEARITY = Term(
     name="nonlinearity",
     about="axis nonlinearity: quadratic and cubic in each axis's reading (fraction of its range)",
-    n_params=6, features=_features, prior_sd=_prior_sd,
+    n_params=6, constants=_constants, features_at=_features_at, prior_sd=_prior_sd,
     applicable=lambda data: data.n >= 100,
     labels=tuple(f"{k}_{a}" for k in ("quadratic", "cubic") for a in "xyz"))

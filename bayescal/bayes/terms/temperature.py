@@ -7,11 +7,18 @@ from bayescal.bayes.terms.base import Term
 __all__ = ["TEMPERATURE"]
 
 
-def _features(data):
+def _constants(data):
+    """The recording's mean temperature (deg C) and mean reading per axis (nT)."""
     x = np.asarray(data.x, float)
     T = np.asarray(data.temperature, float)
-    dT = T - T.mean()
-    c = x.mean(axis=0)
+    return {"T_mean": float(T.mean()), "x_mean": x.mean(axis=0).tolist()}
+
+
+def _features_at(data, k):
+    x = np.asarray(data.x, float)
+    T = np.asarray(data.temperature, float)
+    dT = T - k["T_mean"]
+    c = np.asarray(k["x_mean"], float)
     f = np.zeros((len(x), 6, 3))
     for a in range(3):
         f[:, a, a] = dT                          # offset coefficient, nT / deg C
@@ -31,5 +38,6 @@ def _applicable(data):
 TEMPERATURE = Term(
     name="temperature",
     about="temperature coefficients of offset (nT/degC) and scale (1/degC) per axis",
-    n_params=6, features=_features, prior_sd=_prior_sd, applicable=_applicable,
+    n_params=6, constants=_constants, features_at=_features_at, prior_sd=_prior_sd,
+    applicable=_applicable,
     labels=tuple(f"{k}_{a}" for k in ("offset_per_degC", "scale_per_degC") for a in "xyz"))
