@@ -1,7 +1,7 @@
 """Benchmark of the streaming ``bayescal apply``: epochs per second and peak memory.
 
     .venv/bin/python scripts/bench_apply.py --epochs 1000000 10000000 [--parquet] [--workers 2]
-        [--no-numba] [--work DIR] [--keep]
+        [--no-numba] [--terms nonlinearity eddy] [--work DIR] [--keep]
 
 Calibrates the demo cross once (Bayesian, 1500 epochs), writes surveys of the given lengths
 (4 sensors at 0.01 nT, t to 1 ms: 13 columns, ~108 bytes a row), runs ``bayescal apply``
@@ -11,7 +11,10 @@ main process only, the workers' memory is bounded by the blocks in flight). Also
 the Gaussian bands against the draw-by-draw ones at 200 epochs of the survey (largest and
 mean difference in Monte Carlo standard errors). ``--parquet`` adds Parquet -> CSV and
 Parquet -> Parquet; ``--no-numba`` adds CSV -> CSV without the compiled writer (the output
-compared byte for byte). The survey files are deleted at the end unless ``--keep``.
+compared byte for byte). ``--terms`` adds CSV -> CSV with a copy of the calibration whose
+every sensor has those correction terms (``array_terms``, small coefficients, the calibration
+recording's normalisation): the cost of the terms. The survey files are deleted at the end
+unless ``--keep``.
 
 Measured 2026-12-16 on the 2 shared cores at load average 6-7.6 (others' work; per CPU-second
 is the rate the process got): epochs/s wall, epochs per CPU-second, peak RSS.
@@ -67,6 +70,36 @@ def apply(cal, survey, out, extra, env=None):
     return wall, float(user) + float(system), float(rss_kb) / 1024.0, p.stderr
 
 
+def with_terms(cal_dir, work, terms):
+    """A copy of the calibration folder whose every sensor has ``terms`` (plug-in)."""
+    import json
+    import shutil
+
+    from bayescal.bayes.terms import TERMS, SensorData
+    from bayescal.io.recording import read_recording
+
+    out = os.path.join(work, "cal-terms-" + "-".join(terms))
+    shutil.rmtree(out, ignore_errors=True)
+    shutil.copytree(cal_dir, out)
+    path = os.path.join(out, "calibration.json")
+    with open(path) as fh:
+        doc = json.load(fh)
+    rec = read_recording(os.path.join(work, "cal.csv"))
+    names = list(doc["sensors"])
+    sel = {}
+    for s in names:
+        x = rec.fields[s]
+        data = SensorData(x=x, t=rec.t, F=np.full(rec.n, 5e4))
+        coef = {f"{t}.{lab}": {"mean": 1e-4, "sd": 1e-6} for t in terms for lab in TERMS[t].labels}
+        sel[s] = {"chosen": "+".join(terms), "coefficients": coef,
+                  "term_constants": {t: TERMS[t].constants(data) for t in terms}}
+    doc["diagnostics"]["model_selection"] = sel
+    doc["diagnostics"]["array_terms"] = {s: "+".join(terms) for s in names}
+    with open(path, "w") as fh:
+        json.dump(doc, fh)
+    return path
+
+
 def band_check(cal_dir, x):
     from bayescal.calib.bands import band_model, check_band
     from bayescal.calib.tensor import tensor_operator
@@ -86,6 +119,8 @@ def main():
     ap.add_argument("--workers", type=int, default=0, help="also on a local Dask cluster")
     ap.add_argument("--no-numba", action="store_true",
                     help="also CSV -> CSV without numba (BAYESCAL_NO_NUMBA=1), output compared")
+    ap.add_argument("--terms", nargs="+", default=None,
+                    help="also CSV -> CSV with these terms on every sensor (nonlinearity, eddy)")
     ap.add_argument("--work", default=None)
     ap.add_argument("--keep", action="store_true", help="keep the survey files")
     a = ap.parse_args()
@@ -122,6 +157,9 @@ def main():
         runs = [("CSV -> CSV", survey, [], ".csv", None)]
         if a.no_numba:
             runs.append(("CSV -> CSV, no numba", survey, [], ".csv", plain))
+        if a.terms:
+            runs.append((f"CSV -> CSV, {'+'.join(a.terms)}", survey,
+                         ["--cal", with_terms(cal_dir, work, a.terms)], ".csv", None))
         if a.workers:
             runs.append((f"CSV -> CSV, Dask {a.workers} workers", survey,
                          ["--workers", str(a.workers)], ".csv", None))
@@ -137,10 +175,13 @@ def main():
         for label, src, extra, ext, env in runs:
             out = os.path.join(work, "out" + ext)
             load = os.getloadavg()[0]
-            wall, cpu, rss, _ = apply(cal, src, out, extra, env)
+            c = cal
+            if extra[:1] == ["--cal"]:
+                c, extra = extra[1], extra[2:]
+            wall, cpu, rss, _ = apply(c, src, out, extra, env)
             size = os.path.getsize(out) / 1e9
             same = ""
-            if ext == ".csv" and src == survey:
+            if ext == ".csv" and src == survey and c == cal:
                 digest = file_digest(out)
                 first = first or digest
                 same = ", same bytes" if digest == first else ", DIFFERENT bytes"

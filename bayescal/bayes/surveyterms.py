@@ -130,7 +130,8 @@ class SurveyTerms:
             i = st.index
             temp = None if st.temperature_column is None else np.asarray(
                 columns[st.temperature_column], float)
-            data = SensorData(x=x[:, i] * g, t=t, F=np.zeros(n), temperature=temp)
+            data = SensorData(x=x[:, i] * g if g != 1.0 else x[:, i], t=t, F=np.zeros(n),
+                              temperature=temp)
             for name, mean, sd, k in st.terms:
                 if name == "eddy":
                     lo = 0 if before is None else 1
@@ -142,12 +143,15 @@ class SurveyTerms:
                         xs.append(np.reshape(after[1][i], (1, 3)))
                         ts.append([after[0]])
                     te = np.concatenate(ts)
-                    ext = SensorData(x=np.concatenate(xs) * g, t=te, F=np.zeros(len(te)))
+                    xe = np.concatenate(xs)
+                    ext = SensorData(x=xe * g if g != 1.0 else xe, t=te, F=np.zeros(len(te)))
                     f = TERMS[name].features_at(ext, k)[lo:lo + n]
                 else:
                     f = TERMS[name].features_at(data, k)
-                delta[:, i] += np.einsum("p,npa->na", mean, f)
-                var[:, i] += np.einsum("p,npa->na", sd**2, f**2)
+                delta[:, i] += mean @ f                  # (P,) @ (n, P, 3) -> (n, 3)
+                var[:, i] += (sd * sd) @ (f * f)
+        if g == 1.0:
+            return delta, var
         return delta / g, var / g**2
 
 

@@ -53,8 +53,7 @@ def _features_at(data, constants=None):
     dx = time_derivative(data.x, data.t)   # nT / s
     f = np.zeros((len(dx), 9, 3))
     for a in range(3):
-        for b in range(3):
-            f[:, 3 * a + b, a] = dx[:, b]
+        f[:, 3 * a:3 * a + 3, a] = dx
     return f
 
 
