@@ -218,6 +218,11 @@ def test_eddy_terms_are_applied_and_independent_of_the_block_size(setup):
     strip = [ln for ln in outs[0].decode().splitlines() if not ln.startswith("# source")]
     assert strip == [ln for ln in (root / "eddy-pq.csv").read_text().splitlines()
                      if not ln.startswith("# source")]
+    pytest.importorskip("dask.distributed")                    # blocks on Dask workers
+    rc, err = run("apply", cal2, root / "eddy.csv", "-o", root / "eddy-dask.csv", "--quiet",
+                  "--block-epochs", 100, "--workers", 2)
+    assert rc == 0, err
+    assert (root / "eddy-dask.csv").read_bytes() == outs[0]
 
 
 def test_temperature_applied_with_its_column_and_warned_without(setup):

@@ -5,7 +5,10 @@ length); see :mod:`bayescal.survey` for the columns written. With
 ``--scheduler ADDRESS`` (or ``--workers N`` for a local cluster) the blocks are
 processed on Dask workers. With numba installed (``pip install 'bayescal[fast]'``)
 the CSV rows are written by a compiled writer and, with pyarrow, CSV blocks are
-read by its CSV reader: the same output, several times faster.
+read by its CSV reader: the same output, several times faster. A calibration whose chosen
+model has correction terms (nonlinearity, temperature, eddy currents) has them subtracted
+from the readings first (:mod:`bayescal.bayes.surveyterms`; what is applied and what is
+not is said on stderr and in the output's metadata).
 """
 
 from __future__ import annotations
