@@ -24,6 +24,11 @@ is the rate the process got): epochs/s wall, epochs per CPU-second, peak RSS.
   Parquet -> Parquet  1M:  77,300/s, 155,000/CPU-s, 455 MB  10M: 180,600/s, 272,000/CPU-s, 475 MB
   CSV -> CSV no numba 1M:  19,700/s,  54,900/CPU-s, 419 MB (load 4.2; the same bytes)
 
+Issue 10 (the chosen model's terms applied), 2026-12-19, load 6-8, 1M epochs CSV -> CSV run
+alternately with the code before it: CPU 10.3 / 10.3 / 11.5 s before, 10.1 / 9.2 / 11.4 s after
+(the same bytes); with the terms on all 4 sensors (``--terms``): nonlinearity 12.9 / 12.5 s CPU
+against 10.8 / 12.1 s plain (+10-20 %), nonlinearity+eddy 15.9 / 14.2 s (+30-45 %).
+
 Before (issue 12 note): 11,900-15,100/s CSV -> CSV. Bands vs draw-by-draw at 200 epochs: 3.66
 Monte Carlo standard errors at most (4000 draws x 8 noise samples).
 """
