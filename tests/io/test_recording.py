@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
@@ -201,15 +199,13 @@ def test_slow_path_gives_the_same_numbers(tmp_path):
     _same(rec, read_recording(p2))
 
 
-def test_parse_speed(tmp_path):
+def test_a_large_recording_round_trips_on_the_fast_path(tmp_path):
     rng = np.random.default_rng(1)
     n = 20_000
     rec = Recording(t=np.arange(n) / 10.0,
                     fields={f"s{k}": rng.normal(0, 3e4, (n, 3)) for k in range(1, 5)})
     p = tmp_path / "big.csv"
     write_recording(rec, p)
-    t0 = time.perf_counter()
-    back = read_recording(p)
-    took = time.perf_counter() - t0
+    back = read_recording(p)      # its speed is scripts/bench_parse.py's, not a unit test's
     assert back.n == n
-    assert took < 1.0, f"4 x {n} parsed in {took:.2f} s (expected ~0.1 s)"
+    assert np.array_equal(back.fields["s3"], rec.fields["s3"])

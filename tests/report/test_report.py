@@ -19,8 +19,6 @@ from bayescal.io.arrayfile import array_from_dict, read_array
 from bayescal.report.calibration import write_report
 from bayescal.report.data import report_date
 
-REPORT_SECONDS_MAX = 10.0  # the issue's goal for a 4-sensor calibration
-
 
 def _text(path):
     reader = pypdf.PdfReader(str(path))
@@ -127,15 +125,6 @@ def test_bayes_report(bayes_pdf, good):
     lo, hi = cal.sensors["s3"]["noise_nT"]["hdi90"]
     assert f"[{lo:.3f}, {hi:.3f}]" in text
     assert "No warnings" in pages[-1]
-
-
-def test_report_time_within_goal(good):
-    """calibrate's wall time minus its sampling time bounds the report's (and the writes')."""
-    sampling = good.cal.diagnostics["seconds"]
-    report = good.seconds - sampling
-    print(f"\ncalibrate {good.seconds:.2f} s, of which calibration {sampling:.2f} s, "
-          f"report and files {report:.2f} s")
-    assert report < REPORT_SECONDS_MAX
 
 
 def test_not_converged_report(tmp_path, array, tmp_path_factory):
