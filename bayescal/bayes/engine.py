@@ -33,6 +33,7 @@ from bayescal.bayes.sampler import (
     _diagnostics,
     laplace,
     run_until_converged,
+    unsettled_warnings,
 )
 from bayescal.calib.result import Calibration, derived_quantities
 from bayescal.calib.tensor import TENSOR_COLUMNS, tensor_operator_or_none
@@ -574,6 +575,9 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
             f"{res.seconds:.0f} s): worst R-hat {res.rhat_max:.3f} ({res.worst}), bulk ESS "
             f"{res.ess_bulk_min:.0f}, tail ESS {res.ess_tail_min:.0f}; record more epochs or "
             "attitudes, or raise --max-seconds/--max-steps")
+        warns += unsettled_warnings(res, pnames, model.planar)
+    if np.isfinite(res.mode_gap):
+        diag["mode_gap"] = round(res.mode_gap, 2)
     attrs = {"method": "bayes", "converged": int(res.converged), "reference": array.reference,
              "array": array.name, "tensor_columns": ",".join(TENSOR_COLUMNS)}
     cal.diagnostics = diag

@@ -115,6 +115,11 @@ def ridge_mcmc(rf, exact, pnames, seed, opts, t0, expand_exact, p0=None):
                               rhat_max=opts["rhat_max"], ess_min=opts["ess_min"],
                               progress=opts["progress"], max_kept=125, expand=expand, moves=moves,
                               p0=p0)
+    # the walkers' highest log density against the fit's at its mode (the same coordinates):
+    # far above it, the Newton fit stopped short of the mode (seen on planar turns of many
+    # sensors started from a biased seed), and its Laplace fit is no guide to the posterior
+    top = float(np.max(res.log_prob)) if np.size(res.log_prob) else np.nan
+    res.mode_gap = top - float(rf.log_prob(rf.z_mode[None])[0])
     C, D = res.draws.shape[:2]
     k = int(np.ceil(C * D / 4000))
     if k > 1:   # R-hat and ESS were judged on all kept draws; report at most ~4000

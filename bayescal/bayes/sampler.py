@@ -19,7 +19,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import optimize
 
-__all__ = ["SamplerResult", "laplace", "run_until_converged"]
+__all__ = ["SamplerResult", "laplace", "run_until_converged", "unsettled",
+           "unsettled_warnings"]
+
+#: R-hat above which a parameter's walkers are said to disagree (not merely short of 1.01)
+RHAT_UNSETTLED = 1.1
 
 
 @dataclass
@@ -42,6 +46,9 @@ class SamplerResult:
     seconds : float
     worst : str
         Name of the parameter with the worst R-hat.
+    mode_gap : float
+        The highest log density the walkers reached less the Laplace fit's at its mode
+        (NaN when not measured): well above 0, the fit did not find the mode.
     """
 
     draws: np.ndarray
@@ -60,6 +67,7 @@ class SamplerResult:
     worst: str
     phi: np.ndarray = None
     extra: object = None
+    mode_gap: float = float("nan")
 
 
 def _grad(f, x, h):
@@ -196,6 +204,60 @@ def _diagnostics(draws):
     out[1, var] = np.asarray(az.ess(d, chain_axis=0, draw_axis=1))
     out[2, var] = np.asarray(az.ess(d, method="tail", prob=0.05, chain_axis=0, draw_axis=1))
     out[3, var] = np.asarray(az.mcse(d, chain_axis=0, draw_axis=1)) / sd[var]
+    return out
+
+
+def unsettled(draws, names, rhat_max=RHAT_UNSETTLED):
+    """The parameters whose chains disagree, grouped: ``(count, "offset[*,z] (8), ...")``.
+
+    ``draws`` (chains, draws, n) with ``names`` (n); a parameter is unsettled when its
+    rank-normalised R-hat exceeds ``rhat_max``. Names ``kind[sensor,entry]`` are grouped
+    by kind and entry over the sensors.
+    """
+    rhat = _diagnostics(np.asarray(draws, float))[0] if np.shape(draws)[1] >= 4 else np.full(
+        len(names), np.inf)
+    bad = [names[i] for i in np.flatnonzero(~(rhat <= rhat_max) & ~np.isnan(rhat))]
+    groups = {}
+    for nm in bad:
+        kind, _, rest = nm.partition("[")
+        parts = rest.rstrip("]").split(",")
+        key = f"{kind}[*,{parts[1]}]" if len(parts) == 2 else (f"{kind}[*]" if rest else kind)
+        groups[key] = groups.get(key, 0) + 1
+    return len(bad), ", ".join(f"{k} ({v})" if v > 1 or "*" in k else k
+                               for k, v in groups.items())
+
+
+MODE_GAP = 10.0   # log-density units above the Laplace mode that the walkers may not reach
+
+
+def unsettled_warnings(res, pnames, planar):
+    """What an unconverged run's intervals cannot be trusted for (``undetermined`` warnings).
+
+    Parameters
+    ----------
+    res : SamplerResult
+    pnames : list of str
+        Names of the parameters of ``res.draws``.
+    planar : bool
+        The field model of a planar turn (names what its start gets wrong).
+
+    Returns
+    -------
+    list of str
+    """
+    out = []
+    n_bad, groups = unsettled(res.draws, pnames)
+    if res.mode_gap > MODE_GAP:
+        out.append(f"undetermined: the walkers reached a log density {res.mode_gap:.0f} above "
+                   "the Laplace fit's mode, so the fit did not find the posterior's mode and the "
+                   "draws have not found it either: the intervals are narrow and may be far "
+                   "from the truth" + ("; on a planar turn the scale of the turning plane (the "
+                                       "x and y rows of every matrix, with the noise sds and the "
+                                       "z offsets) is what the start got wrong" if planar else ""))
+    if n_bad:
+        out.append(f"undetermined: the walkers disagree (R-hat > 1.1) on {n_bad} of "
+                   f"{len(pnames)} parameters: {groups}; their intervals are not a posterior "
+                   "(too narrow, possibly wrong): do not use them")
     return out
 
 
