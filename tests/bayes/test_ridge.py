@@ -97,3 +97,29 @@ def test_engine_takes_the_ridge_laplace_on_a_planar_turn(cross):
             keep = sd > 0
             z += list((np.asarray(q[key]["mean"]) - tv)[keep] / sd[keep])
     assert np.max(np.abs(z)) < 4.0
+
+
+def test_planar_likelihood_blind_to_the_scale_of_the_whole_turn(cross):
+    """b -> h b + delta a (every row, offset and noise sd scaled, the axial field moved so the
+    circle stays on |B| = F) leaves the planar likelihood unchanged: only the prior (through
+    the z offsets) fixes h, and a sphere-biased start can sit far along it (issue 9)."""
+    s, ex, _, _ = _planar(cross, 400)
+    t = s.truth
+    th = ex.pack(t.offsets, t.matrices, np.ones(4), cross.field.total())
+    off, M, sig, F = ex.unpack(th[None])
+    a = ex.axis(M)[0]
+    beta = th[-1]
+    Bh = np.sqrt(F[0] ** 2 - beta**2)
+    lls, lps = [], []
+    for h in (0.97, 1.0, 1.04):
+        bp = np.sqrt(F[0] ** 2 - (h * Bh) ** 2)
+        delta = bp - h * beta
+        Op = off[0] - delta * np.linalg.solve(M[0], np.broadcast_to(a, (4, 3))[..., None])[
+            ..., 0] / h
+        tp = ex.pack(Op[None], h * M, h * sig, F, beta=np.array([bp]))
+        o2, M2, s2, F2 = ex.unpack(tp)
+        lls.append(ex.log_likelihood(o2, M2, s2, F2, tp[:, -1])[0])
+        lps.append(ex.log_prob(tp)[0])
+    assert np.ptp(lls) < 0.05
+    # the prior is what tells the scales apart: the z offsets move by ~F^2/beta per unit h
+    assert lps[1] - max(lps[0], lps[2]) > 20.0
