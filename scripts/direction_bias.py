@@ -4,7 +4,7 @@
 For one array of an honesty-study regime (``scripts/validate.py``'s seeds), the
 exact model (:class:`bayescal.bayes.exact.ExactModel`, the type's default priors,
 the array file's field prior) is maximised from the truth under the uniform, the
-ACG and the conditional direction densities (method.md section 11). Printed: the
+ACG and the conditional direction densities (method.md section 12). Printed: the
 mode's log-density gain over the truth (an unbiased mode gains ~D/2), and its
 distance from the truth in Laplace sds (the Hessian at the truth) over the offsets
 and matrix entries: rms, max, and the worst parameters.

@@ -5,7 +5,7 @@ field over its sphere. With a *uniform* direction density the Jacobian
 ``N sum_i log det M_i`` rewards a calibration that stretches the observed cap of
 directions over more of the sphere, and on a partial turn only the radial term
 resists (precision ~ 1/noise^2), so the fit is biased by ~noise^2 along the weakly
-determined directions, by more posterior sds the more epochs (method.md section 11).
+determined directions, by more posterior sds the more epochs (method.md section 12).
 
 Here the directions ``n_k = bbar_k / |bbar_k|`` of the epochs' noise-weighted mean
 fields instead have the angular central Gaussian density

@@ -34,6 +34,7 @@ from bayescal.bayes.sampler import (
     _diagnostics,
     laplace,
     run_until_converged,
+    unsettled_warnings,
 )
 from bayescal.calib.result import Calibration, derived_quantities
 from bayescal.calib.tensor import TENSOR_COLUMNS, tensor_operator_or_none
@@ -435,7 +436,7 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
         Draws S of the approximation checked by PSIS.
     direction : {"uniform", "auto", "conditional", "acg"}
         The field direction's density (:mod:`bayescal.bayes.direction`; method.md section
-        11). ``auto`` is ``conditional`` (the likelihood given the epochs' directions) where
+        12). ``auto`` is ``conditional`` (the likelihood given the epochs' directions) where
         the centre calibration's directions cover less than 90 % of the sphere, uniform
         otherwise. The default stays uniform: on the honesty study's partial turns the
         engine does not yet deliver the unbiased mode the conditional model has.
@@ -591,6 +592,9 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
             f"{res.seconds:.0f} s): worst R-hat {res.rhat_max:.3f} ({res.worst}), bulk ESS "
             f"{res.ess_bulk_min:.0f}, tail ESS {res.ess_tail_min:.0f}; record more epochs or "
             "attitudes, or raise --max-seconds/--max-steps")
+        warns += unsettled_warnings(res, pnames, model.planar)
+    if np.isfinite(res.mode_gap):
+        diag["mode_gap"] = round(res.mode_gap, 2)
     attrs = {"method": "bayes", "converged": int(res.converged), "reference": array.reference,
              "array": array.name, "tensor_columns": ",".join(TENSOR_COLUMNS)}
     cal.diagnostics = diag
