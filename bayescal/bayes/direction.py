@@ -33,8 +33,8 @@ import numpy as np
 from bayescal.bayes.biascheck import calibrated_directions
 from bayescal.calib.coverage import coverage_fraction
 
-__all__ = ["COVERAGE_FULL", "ACGDirections", "acg_profile", "calibrated_directions",
-           "partial_coverage"]
+__all__ = ["COVERAGE_FULL", "ACGDirections", "ConditionalDirections", "acg_profile",
+           "calibrated_directions", "direction_density", "partial_coverage"]
 
 #: Field-direction coverage (fraction of the sphere's cells) at or above which the uniform
 #: direction density is kept (the same gate as the bias check's).
@@ -95,6 +95,20 @@ def partial_coverage(directions, full=COVERAGE_FULL):
     """Whether unit directions (N, 3) cover less than ``full`` of the sphere's cells."""
     d = np.asarray(directions, float)
     return coverage_fraction(d[np.all(np.isfinite(d), axis=1)]) < full
+
+
+def direction_density(direction, x, offsets, matrices, noise):
+    """The density an engine run uses: ``auto`` is conditional on partial coverage.
+
+    The coverage is that of the calibration's field directions over at most 20,000
+    evenly spread epochs (the cells need no more); any other value is returned as is.
+    """
+    if direction != "auto":
+        return direction
+    ev = slice(None, None, max(1, len(x) // 20000))
+    return ("conditional" if partial_coverage(calibrated_directions(x[ev], offsets, matrices,
+                                                                    noise))
+            else "uniform")
 
 
 class ACGDirections:

@@ -16,7 +16,7 @@ import numpy as np
 from scipy import stats
 
 from bayescal.bayes.conflict import resolve_priors
-from bayescal.bayes.direction import calibrated_directions, partial_coverage
+from bayescal.bayes.direction import direction_density
 from bayescal.bayes.exact import ExactModel
 from bayescal.bayes.importance import importance_sample
 from bayescal.bayes.mapseed import implausible_centre as _implausible_centre
@@ -519,16 +519,8 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
     mm, phi_map, cov, weights = c["mm"], c["phi_map"], c["cov"], c["weights"]
     off, M = c["off"], c["M"]
     rng = np.random.default_rng(seed)
-    # the field direction's density: learnt from the data where the attitudes cover part of
-    # the sphere (bayescal.bayes.direction), uniform on a full one
-    dmode = direction
-    if dmode == "auto":
-        ev = slice(None, None, max(1, len(x) // 20000))   # evenly spread, for the cells
-        dmode = ("conditional" if partial_coverage(calibrated_directions(x[ev], off, M,
-                                                                         c["sig"]))
-                 else "uniform")
     exact = ExactModel(x, F, ref, (off, M), free, fprior, priors, epoch_weights=weights,
-                       direction=dmode)
+                       direction=direction_density(direction, x, off, M, c["sig"]))
     normal = planar_normal(x, ref, weights)
     model = exact if normal is None else ExactModel(x, F, ref, (off, M), free, fprior, priors,
                                                     epoch_weights=weights, planar_normal=normal)

@@ -155,3 +155,15 @@ def test_sampler_with_the_conditional_density_agrees_with_naive_emcee(tilted_pai
         mc = (np.sqrt(p * (1 - p)) / stats.norm.pdf(stats.norm.ppf(p))
               * np.sqrt(1 / ess + 1 / ess_naive))
         assert np.max(np.abs(dq)) < 4.0 * mc, (p, np.round(dq / mc, 2))
+
+
+def test_auto_uses_the_conditional_density_on_partial_coverage_only(cross):
+    from bayescal.bayes.direction import direction_density
+
+    for att, want in (("sphere", "uniform"), ("tilt30", "conditional")):
+        s = simulate(cross, n=3000, noise_nT=1.0, attitudes=att, seed=2, tilt_deg=10.0)
+        x = s.recording.stacked(cross.names)
+        got = direction_density("auto", x, s.truth.offsets, s.truth.matrices, np.ones(4))
+        assert got == want
+    assert direction_density("uniform", x, s.truth.offsets, s.truth.matrices, np.ones(4)) \
+        == "uniform"
