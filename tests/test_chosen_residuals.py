@@ -125,6 +125,17 @@ def test_array_misfit_sensor_gets_its_model_and_terms(cross_array, tmp_path):
     assert spread["imputations"] >= 8
     assert spread["sensors"]["s3"]["offset_sd_ratio"] > 1.05, spread
     assert spread["sensors"]["s1"]["offset_sd_ratio"] < spread["sensors"]["s3"]["offset_sd_ratio"]
+    # the report's tensor is of the readings the model sees (s3's term off, as apply does):
+    # in the calibration's uniform field it is near zero, and far from it with the term left in
+    import copy
+
+    from bayescal.report.data import tensor_bands
+
+    bare = copy.deepcopy(cal)
+    bare.diagnostics.pop("array_terms")
+    rms = [float(np.sqrt(np.mean(tensor_bands(c, None, sim.recording)["point"] ** 2)))
+           for c in (cal, bare)]
+    assert rms[0] < rms[1] / 3, rms
     # and the report says what the array posterior did with s3's model
     import pypdf
 

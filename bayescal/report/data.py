@@ -92,6 +92,8 @@ def reference_directions(cal, recording):
 def tensor_bands(cal, draws, recording, n_draws=200, level=0.9, max_epochs=3000, seed=0):
     """The tensor over a recording, with its calibration band from posterior draws.
 
+    The readings are those the calibration's model sees: less the chosen
+    correction terms of ``diagnostics["array_terms"]`` (as ``apply`` does).
     Each draw (every sensor's offset and matrix) is a complete calibration;
     applied to the same epochs it gives the band of the systematic error
     (method.md 5). The noise, a per-epoch spread, is reported apart as the
@@ -109,7 +111,11 @@ def tensor_bands(cal, draws, recording, n_draws=200, level=0.9, max_epochs=3000,
         return None
     n = recording.n
     k = np.arange(n) if n <= max_epochs else np.linspace(0, n - 1, max_epochs).astype(int)
-    x = recording.stacked(cal.names)[k]
+    x = recording.stacked(cal.names)
+    from bayescal.bayes.choose import chosen_correction
+
+    corr = chosen_correction(cal.diagnostics or {}, recording, cal.names)  # an array's terms
+    x = (x if corr is None else x - corr[0])[k]
     cols = list(TENSOR_COLUMNS)
     ij = [("xyz".index(c[2]), "xyz".index(c[3])) for c in cols]
 
