@@ -16,6 +16,7 @@ import numpy as np
 from scipy import stats
 
 from bayescal.bayes.conflict import resolve_priors
+from bayescal.bayes.direction import direction_density
 from bayescal.bayes.exact import ExactModel
 from bayescal.bayes.importance import importance_sample
 from bayescal.bayes.mapseed import implausible_centre as _implausible_centre
@@ -33,6 +34,7 @@ from bayescal.bayes.sampler import (
     _diagnostics,
     laplace,
     run_until_converged,
+    unsettled_warnings,
 )
 from bayescal.calib.result import Calibration, derived_quantities
 from bayescal.calib.tensor import TENSOR_COLUMNS, tensor_operator_or_none
@@ -405,7 +407,7 @@ class PosteriorResult:
 
 def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, robust=True,
                      max_seconds=300.0, max_steps=200_000, nwalkers=None, ess_min=400,
-                     rhat_max=1.01, path="auto", n_importance=4000):
+                     rhat_max=1.01, path="auto", n_importance=4000, direction="uniform"):
     """Sample the joint posterior of an array calibration.
 
     Parameters
@@ -432,6 +434,12 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
         exact posterior (``psis`` is ``auto``: a failed check is never ignored).
     n_importance : int
         Draws S of the approximation checked by PSIS.
+    direction : {"uniform", "auto", "conditional", "acg"}
+        The field direction's density (:mod:`bayescal.bayes.direction`; method.md section
+        12). ``auto`` is ``conditional`` (the likelihood given the epochs' directions) where
+        the centre calibration's directions cover less than 90 % of the sphere, uniform
+        otherwise. The default stays uniform: on the honesty study's partial turns the
+        engine does not yet deliver the unbiased mode the conditional model has.
 
     Returns
     -------
@@ -511,7 +519,8 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
     mm, phi_map, cov, weights = c["mm"], c["phi_map"], c["cov"], c["weights"]
     off, M = c["off"], c["M"]
     rng = np.random.default_rng(seed)
-    exact = ExactModel(x, F, ref, (off, M), free, fprior, priors, epoch_weights=weights)
+    exact = ExactModel(x, F, ref, (off, M), free, fprior, priors, epoch_weights=weights,
+                       direction=direction_density(direction, x, off, M, c["sig"]))
     normal = planar_normal(x, ref, weights)
     model = exact if normal is None else ExactModel(x, F, ref, (off, M), free, fprior, priors,
                                                     epoch_weights=weights, planar_normal=normal)
@@ -559,6 +568,7 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
         "psis_khat_collapsed": (None if imp.collapsed is None or not np.isfinite(imp.collapsed.khat)
                                 else round(imp.collapsed.khat, 3)),
         "field_model": "planar" if model.planar else "sphere",
+        "direction_density": "circle" if model.planar else exact.direction,
         "robust": {"enabled": bool(robust), "downweighted_epochs": n_down,
                    "student_t_nu": NU, "outlier_p": OUTLIER_P},
         "sensor_type_chosen": resolution.sensor_type_chosen,
@@ -574,6 +584,9 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
             f"{res.seconds:.0f} s): worst R-hat {res.rhat_max:.3f} ({res.worst}), bulk ESS "
             f"{res.ess_bulk_min:.0f}, tail ESS {res.ess_tail_min:.0f}; record more epochs or "
             "attitudes, or raise --max-seconds/--max-steps")
+        warns += unsettled_warnings(res, pnames, model.planar)
+    if np.isfinite(res.mode_gap):
+        diag["mode_gap"] = round(res.mode_gap, 2)
     attrs = {"method": "bayes", "converged": int(res.converged), "reference": array.reference,
              "array": array.name, "tensor_columns": ",".join(TENSOR_COLUMNS)}
     cal.diagnostics = diag

@@ -5,7 +5,10 @@ length); see :mod:`bayescal.survey` for the columns written. With
 ``--scheduler ADDRESS`` (or ``--workers N`` for a local cluster) the blocks are
 processed on Dask workers. With numba installed (``pip install 'bayescal[fast]'``)
 the CSV rows are written by a compiled writer and, with pyarrow, CSV blocks are
-read by its CSV reader: the same output, several times faster.
+read by its CSV reader: the same output, several times faster. A calibration whose chosen
+model has correction terms (nonlinearity, temperature, eddy currents) has them subtracted
+from the readings first (:mod:`bayescal.bayes.surveyterms`; what is applied and what is
+not is said on stderr and in the output's metadata).
 """
 
 from __future__ import annotations
@@ -60,6 +63,28 @@ def _sha(path):
     return h.hexdigest()[:16]
 
 
+def _terms_metadata(terms):
+    """The chosen model's terms in the output's metadata; their notes and warnings on stderr."""
+    if terms is None:
+        return {}
+    for w in terms.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    for n in terms.notes:
+        print(f"note: {n}", file=sys.stderr)
+    meta = {"sensor-terms": ("; ".join(terms.applied) + " (subtracted from the raw readings at "
+                             "their posterior means, before the offset and matrix)"
+                             if terms.applied else "none applied")}
+    if terms.applied:
+        meta["sensor-terms-bands"] = ("the calibration part of the bands of the fields, |B| and "
+                                      "the tensor includes the terms' coefficient sds (taken as "
+                                      "independent; their correlations are not stored)")
+    if terms.notes:
+        meta["sensor-terms-notes"] = "; ".join(terms.notes)
+    if terms.warnings:
+        meta["sensor-terms-not-applied"] = "; ".join(terms.warnings)
+    return meta
+
+
 def run(args):
     """Run the verb."""
     from bayescal._status import Progress
@@ -110,6 +135,7 @@ def run(args):
     meta["band-level"] = f"{args.level:g}"
     meta["bands"] = (f"calibration ({m.draws} posterior draws) and noise" if m.draws else
                      "noise only (no posterior draws)")
+    meta.update(_terms_metadata(plan.terms))
     meta["band-columns"] = ("<col>_raw: the reading as recorded; <s>_<axis>_lo/_hi, <s>_F "
                             "(|B|), <s>_F_lo/_hi, G_*_lo/_hi: credible band (calibration + "
                             "noise); G_*_cal_sd: calibration part; G_*_noise_sd: noise part")
