@@ -21,7 +21,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import minimize
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -53,18 +52,9 @@ def case(att, n, kind, akey, k=0, seed=0):
 
 def mode_from_truth(ex, th0, C):
     """BFGS in the coordinates whitened by the Laplace covariance C at the truth."""
-    D = len(th0)
-    Lc = np.linalg.cholesky(C)
+    from bayescal.bayes.direction import whitened_mode
 
-    def fg(z):
-        e = np.eye(D) * 1e-4
-        v = -ex.log_prob(th0 + np.vstack([z + e, z - e, z[None]]) @ Lc.T)
-        return v[-1], (v[:D] - v[D:2 * D]) / 2e-4
-
-    z = np.zeros(D)
-    for _ in range(2):
-        z = minimize(fg, z, jac=True, method="BFGS", options={"gtol": 1e-4}).x
-    return th0 + Lc @ z
+    return whitened_mode(ex.log_prob, th0, C)
 
 
 def main(argv=None):

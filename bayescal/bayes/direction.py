@@ -203,3 +203,41 @@ class ConditionalDirections:
                         - ld[:, None] - 1.5 * np.log(np.sum(f * f, axis=2)))
             out[sl] = -(logj @ self.w)
         return out
+
+
+def whitened_mode(log_prob, th0, C, rounds=2):
+    """The mode of a density near ``th0``, by BFGS in coordinates whitened by ``C``.
+
+    Used to compare the modes that different direction densities give
+    (``scripts/direction_bias.py`` and the tests): the gradient is central
+    differences of step 1e-4 whitened sds, one vectorised call per gradient.
+
+    Parameters
+    ----------
+    log_prob : callable
+        ``log_prob(thetas (k, D)) -> (k,)``.
+    th0 : ndarray (D,)
+        The start (e.g. the truth).
+    C : ndarray (D, D)
+        A covariance whose Cholesky factor whitens the problem (the Laplace one at ``th0``).
+    rounds : int
+        BFGS restarts from the last point.
+
+    Returns
+    -------
+    ndarray (D,)
+    """
+    from scipy.optimize import minimize
+
+    D = len(th0)
+    Lc = np.linalg.cholesky(C)
+    e = np.eye(D) * 1e-4
+
+    def fg(z):
+        v = -log_prob(th0 + np.vstack([z + e, z - e, z[None]]) @ Lc.T)
+        return v[-1], (v[:D] - v[D:2 * D]) / 2e-4
+
+    z = np.zeros(D)
+    for _ in range(rounds):
+        z = minimize(fg, z, jac=True, method="BFGS", options={"gtol": 1e-4}).x
+    return th0 + Lc @ z

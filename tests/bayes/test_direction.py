@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.optimize import minimize
 
-from bayescal.bayes.direction import acg_profile
+from bayescal.bayes.direction import acg_profile, whitened_mode
 from bayescal.bayes.exact import ExactModel
 from bayescal.bayes.priors import priors_for
 from bayescal.io.arrayfile import read_array
@@ -76,17 +75,7 @@ def _mode_z(ex, th0):
     v = ex.log_prob(np.array(pts)).reshape(D, D, 4)
     H = (v[..., 0] - v[..., 1] - v[..., 2] + v[..., 3]) / (4 * h[:, None] * h[None])
     C = np.linalg.inv(-(H + H.T) / 2)
-    Lc = np.linalg.cholesky(C)
-
-    def fg(z):
-        e = np.eye(D) * 1e-4
-        vv = -ex.log_prob(th0 + np.vstack([z + e, z - e, z[None]]) @ Lc.T)
-        return vv[-1], (vv[:D] - vv[D:2 * D]) / 2e-4
-
-    z = np.zeros(D)
-    for _ in range(2):
-        z = minimize(fg, z, jac=True, method="BFGS", options={"gtol": 1e-4}).x
-    th = th0 + Lc @ z
+    th = whitened_mode(ex.log_prob, th0, C)
     return (th - th0) / np.sqrt(np.diag(C)), float(ex.log_prob(th) - ex.log_prob(th0))
 
 
