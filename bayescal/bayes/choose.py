@@ -19,8 +19,9 @@ from bayescal.bayes.selection import select_model
 from bayescal.bayes.terms import TERMS, SensorData, applicable_terms
 from bayescal.calib.result import derived_quantities
 
-__all__ = ["FEATURE_WORDS", "ModelChoice", "choose_models", "chosen_correction", "needs",
-           "one_sensor_posterior", "sensor_data", "temperature_column"]
+__all__ = ["FEATURE_WORDS", "ModelChoice", "choose_models", "chosen_correction", "chosen_models",
+           "needs", "one_sensor_posterior", "sensor_data", "temperature_column",
+           "term_coefficients"]
 
 #: Below this many epochs a sensor keeps the seed paper's model (LOO has little to go on).
 MIN_EPOCHS = 200
@@ -293,6 +294,42 @@ def term_names(model):
     return [p for p in str(model).split("+") if p in TERMS]
 
 
+def term_coefficients(coef, term, key="mean"):
+    """A term's coefficients (``key``: ``"mean"`` or ``"sd"``), missing ones 0.
+
+    ``coef`` is a calibration's ``coefficients``: ``"term.label"`` to ``{"mean", "sd"}``.
+    """
+    return np.array([float((coef.get(f"{term.name}.{lab}") or {}).get(key, 0.0) or 0.0)
+                     for lab in term.labels])
+
+
+def chosen_models(diagnostics, names):
+    """Sensor to the chosen model whose corrections a calibration makes to its readings.
+
+    For a one-sensor array, its chosen model (``diagnostics["chosen_model"]``)
+    when that is not the seed paper's; for a larger array, the sensors of
+    ``diagnostics["array_terms"]`` whose models have correction terms.
+
+    Returns
+    -------
+    dict of str to str
+    """
+    sel = diagnostics.get("model_selection") or {}
+    if not isinstance(sel, dict):
+        return {}
+    if len(names) > 1:
+        terms = diagnostics.get("array_terms") or {}
+        if not isinstance(terms, dict):
+            return {}
+        return {s: m for s, m in terms.items()
+                if s in names and isinstance(sel.get(s), dict) and term_names(m)}
+    chosen = str(diagnostics.get("chosen_model") or "base")
+    info = sel.get(names[0])
+    if chosen.startswith("base") or not isinstance(info, dict) or info.get("chosen") != chosen:
+        return {}
+    return {names[0]: chosen}
+
+
 def _sensor_delta(recording, names, i, model, coef, g, constants=None):
     """Sensor ``i``'s corrections (N, 3) in the recording's units, the terms at ``coef``.
 
@@ -309,8 +346,7 @@ def _sensor_delta(recording, names, i, model, coef, g, constants=None):
     delta = np.zeros((recording.n, 3))
     for t in term_names(model):
         term = TERMS[t]
-        beta = np.array([float((coef.get(f"{t}.{lab}") or {}).get("mean", 0.0))
-                         for lab in term.labels])
+        beta = term_coefficients(coef, term)
         k = (constants or {}).get(t)
         f = term.features(data) if k is None else term.features_at(data, k)
         delta += np.einsum("p,npa->na", beta, f)
@@ -350,9 +386,9 @@ def chosen_correction(diagnostics, recording, names, factor=None):
     sel = (diagnostics.get("model_selection") or {})
     g = factor if factor is not None else (diagnostics.get("units") or {}).get("applied_factor")
     g = float(g) if g else 1.0
+    models = chosen_models(diagnostics, names)
     if len(names) > 1:
-        terms = {s: m for s, m in (diagnostics.get("array_terms") or {}).items()
-                 if s in names and s in sel and term_names(m)}
+        terms = models
         if not terms:
             return None
         delta = np.zeros((recording.n, len(names), 3))
@@ -362,12 +398,10 @@ def chosen_correction(diagnostics, recording, names, factor=None):
                                         g, sel[s].get("term_constants"))
         label = "; ".join(f"{s}: {'+'.join(term_names(m))}" for s, m in terms.items())
         return delta, np.zeros(len(names)), f"base, with {label} subtracted (plug-in)"
-    chosen = str(diagnostics.get("chosen_model") or "base")
-    if chosen.startswith("base") or names[0] not in sel:
+    if not models:
         return None
+    chosen = models[names[0]]
     info = sel[names[0]]
-    if info.get("chosen") != chosen:
-        return None
     coef = info.get("coefficients") or {}
     c = float((coef.get("fref_offset_nT") or {}).get("mean", 0.0))
     if not term_names(chosen) and c == 0.0:

@@ -183,24 +183,6 @@ def _constants(raw, term, where):
     return out
 
 
-def _which(diagnostics, names):
-    """Sensor name to chosen model name whose terms the calibration subtracts."""
-    from bayescal.bayes.choose import term_names
-
-    sel = diagnostics.get("model_selection") or {}
-    if not isinstance(sel, dict):
-        return {}, sel
-    if len(names) > 1:
-        terms = diagnostics.get("array_terms") or {}
-        return ({s: m for s, m in terms.items() if s in names and isinstance(sel.get(s), dict)
-                 and term_names(m)} if isinstance(terms, dict) else {}), sel
-    chosen = str(diagnostics.get("chosen_model") or "base")
-    info = sel.get(names[0])
-    if chosen.startswith("base") or not isinstance(info, dict) or info.get("chosen") != chosen:
-        return {}, sel
-    return ({names[0]: chosen} if term_names(chosen) else {}), sel
-
-
 def survey_terms(diagnostics, names, columns):
     """The terms of a calibration to apply to a survey, by the policies of this module.
 
@@ -224,11 +206,13 @@ def survey_terms(diagnostics, names, columns):
     InputError
         A stored coefficient or normalisation that is not numbers of the right size.
     """
-    from bayescal.bayes.choose import term_names
+    from bayescal.bayes.choose import chosen_models, term_coefficients, term_names
 
-    which, sel = _which(diagnostics or {}, list(names))
+    diagnostics = diagnostics or {}
+    which = {s: m for s, m in chosen_models(diagnostics, list(names)).items() if term_names(m)}
     if not which:
         return None
+    sel = diagnostics["model_selection"]
     g = (diagnostics.get("units") or {}).get("applied_factor")
     out = SurveyTerms(factor=float(g) if g else 1.0)
     for s, model in which.items():
@@ -239,10 +223,7 @@ def survey_terms(diagnostics, names, columns):
         for t in term_names(model):
             term = TERMS[t]
             where = f"diagnostics.model_selection.{s}"
-            mean = np.array([float((coef.get(f"{t}.{lab}") or {}).get("mean", 0.0) or 0.0)
-                             for lab in term.labels])
-            sd = np.array([float((coef.get(f"{t}.{lab}") or {}).get("sd", 0.0) or 0.0)
-                           for lab in term.labels])
+            mean, sd = term_coefficients(coef, term), term_coefficients(coef, term, "sd")
             if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(sd))):
                 raise InputError(f"calibration.json: {where}.coefficients of {t} are not finite")
             if t == "drift":
