@@ -84,9 +84,8 @@ def _entry_parts(name, names, mask):
     return [[str(labels[k][i]) for i in idx[k]] for k in range(len(dims))]
 
 
-def _fixed_entries(name, a, names):
-    """Entries of a varying variable that no draw changes, as ``"s1[y,x] s1[z,x]"``."""
-    fixed = _fixed_mask(a)
+def _fixed_entries(name, fixed, names):
+    """The entries of ``name`` where ``fixed`` (:func:`_fixed_mask`), as ``"s1[y,x] s1[z,x]"``."""
     if not fixed.any():
         return ""
     cols = _entry_parts(name, names, fixed)
@@ -96,19 +95,19 @@ def _fixed_entries(name, a, names):
     return " ".join(out)
 
 
-def _stack(name, a, chains, names):
-    """The varying entries of ``a`` (C * D, ...) as ``(C, D, E)`` with their coordinates."""
+def _stack(name, a, chains, names, fixed):
+    """The entries of ``a`` (C * D, ...) not ``fixed`` as ``(C, D, E)`` with their labels."""
     import xarray as xr
 
     a = np.asarray(a, float)
-    vary = ~_fixed_mask(a)
+    vary = ~fixed
     cols = _entry_parts(name, names, vary)
     dim = f"{name}_entry"
     coords = {dim: [", ".join(p) for p in zip(*cols, strict=True)]}
     data = a[:, vary].reshape(chains, -1, int(vary.sum()))
     return xr.DataArray(data, dims=("chain", "draw", dim), coords=coords,
                         attrs={"units": UNITS[name],
-                               "fixed_entries": _fixed_entries(name, a, names),
+                               "fixed_entries": _fixed_entries(name, fixed, names),
                                "layout": (f"stacked over the varying entries; the full "
                                           f"{VARIABLES[name]} layout, fixed values included, "
                                           f"is constant_data/{name}")})
@@ -210,7 +209,7 @@ def posterior_tree(values, chains, names, log_prob, attrs, pointwise=None, obser
         post[k].attrs["units"] = UNITS[k]
         mask = _fixed_mask(varying[k])
         if mask.any():
-            post[k] = _stack(k, varying[k], chains, names)
+            post[k] = _stack(k, varying[k], chains, names, mask)
             partial[k] = np.where(mask, np.asarray(varying[k], float)[0], np.nan)
     if fixed or partial:
         ds = xr.Dataset({k: (list(VARIABLES[k]), v, {"units": UNITS[k]})
