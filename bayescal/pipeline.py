@@ -539,7 +539,18 @@ def _calibrate(recording, array, method="bayes", seed=0, progress=False, models=
     if fsrc != "F_ref" and cal.field_total.get("mean") is not None:
         F_res = np.full(len(F), float(cal.field_total["mean"]))  # the estimated site field
     x_res, F_mod, model = model_readings(diag, recording, names, x, F_res, factor=1.0)
-    res = residuals(x_res, cal.offsets, cal.matrices, F_mod, tensor_op=op)
+    if method == "bayes":   # the mean, unless it is off a curved ridge (calib/point.py)
+        from bayescal.calib.point import choose_point, point_warning
+
+        pt, cal.offsets, cal.matrices, res, f_pt = choose_point(
+            x_res, F_mod, cal.offsets, cal.matrices, values, log_prob, tensor_op=op,
+            field_free=fsrc != "F_ref")
+        rms_pt = res["tmi_rms_nT"]["calibrated"]
+        diag["point_estimate"] = pt.as_dict(names, rms_pt, f_pt)
+        if pt.index is not None:
+            warns.append(point_warning(names[pt.worst], pt, rms_pt, f_pt))
+    else:
+        res = residuals(x_res, cal.offsets, cal.matrices, F_mod, tensor_op=op)
     res["tmi_rms_nT"]["raw"] = residuals(x, cal.offsets, cal.matrices, F_res)["tmi_rms_nT"]["raw"]
     cal.residuals = {"tmi_rms_nT": {k: dict(zip(names, map(float, v), strict=True))
                                     for k, v in res["tmi_rms_nT"].items()}, "model": model}

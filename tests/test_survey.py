@@ -186,6 +186,28 @@ def test_the_chosen_nonlinearity_is_applied_to_another_survey(setup):
     assert np.mean((lo <= F0) & (F0 <= hi)) >= 0.9    # (the site field's 20 nT prior sd in it)
 
 
+def test_export_names_the_terms_it_cannot_hold_and_their_size(setup):
+    """Every export target holds an offset and a matrix: the chosen terms are named, sized."""
+    import re
+
+    root, folder, cal, sensor = setup
+    rec, _ = survey_file(root / "export-survey.csv", sensor, seed=12)
+    out = root / "export-applied.csv"
+    assert run("apply", folder, root / "export-survey.csv", "-o", out, "--quiet")[0] == 0
+    rc, err = run("export", folder, "--format", "c-header", "--recording",
+                  root / "export-survey.csv", "-o", root / "cal.h")
+    assert rc == 0, err
+    line = next((e for e in err.splitlines() if "s1: NOT exported" in e), None)
+    assert line is not None and "nonlinearity" in line and "bayescal apply" in line, err
+    said = float(re.search(r"correct by ([0-9.e+-]+) nT rms", line).group(1))
+    # the size said is what apply's terms change: |M delta| = |B_apply - M (x - O)|
+    x = rec.stacked(["s1"])
+    lost = rms(np.linalg.norm(read_recording(out).fields["s1"] - cal.correct(x)[:, 0], axis=1))
+    assert said == pytest.approx(lost, rel=0.02, abs=0.01), (said, lost)
+    assert said > 3 * NOISE                                  # a 50 nT nonlinearity, not noise
+    assert "NOT exported" in (root / "cal.h").read_text()    # in the file's comments too
+
+
 def test_eddy_terms_are_applied_and_independent_of_the_block_size(setup):
     pytest.importorskip("pyarrow")
     root, folder, cal, sensor = setup

@@ -83,12 +83,13 @@ def run(args):
                  ("the report", os.path.join(folder, "report.pdf"))]
     if args.output:
         _check_output(args.output, protected)
-    raw, source = None, None
+    raw, source, t, extra = None, None, None, None
     if args.recording:
         from bayescal.io.recording import read_recording
 
         rec = read_recording(args.recording, sensors=cal.names, skip_bad=args.skip_bad)
         raw, source = rec.stacked(cal.names), f"the recording {args.recording}"
+        t, extra = rec.t, rec.extra
         if rec.skipped:
             print(f"skipped {len(rec.skipped)} bad rows: {rec.skip_summary()}", file=sys.stderr)
     else:
@@ -97,12 +98,13 @@ def run(args):
         hit = find_recording(cal)
         if hit is not None:
             path, rec = hit
-            raw = rec.stacked(cal.names)
+            raw, t, extra = rec.stacked(cal.names), rec.t, rec.extra
             source = f"the recording {path} (found beside the calibration)"
             protected.append(("the recording", path))
             if args.output:
                 _check_output(args.output, protected)
-    res = export_calibration(cal, args.format, raw=raw, source=source, sensors=args.sensor)
+    res = export_calibration(cal, args.format, raw=raw, source=source, sensors=args.sensor,
+                             t=t, columns=extra)
     for n in res.messages:
         print(f"export: {n}", file=sys.stderr)
     if args.output:

@@ -59,7 +59,42 @@ def get_exporter(name):
     return FORMATS[name]()
 
 
-def export_calibration(cal, fmt, raw=None, source=None, sensors=None):
+def _terms_notes(cal, names, chosen, fmt, raw, t, columns):
+    """What the export leaves out of a calibration whose chosen models have terms.
+
+    Every target holds an offset and a matrix only; a sensor whose chosen model
+    also corrects nonlinearity, drift, temperature or eddy currents is named,
+    and with the recording's readings and times the size of what is left out
+    (rms over epochs of ``|M delta|``, nT) is said.
+    """
+    from bayescal.bayes.choose import chosen_models, term_names
+    from bayescal.bayes.surveyterms import survey_terms
+
+    diag = cal.diagnostics or {}
+    which = {s: m for s, m in chosen_models(diag, names).items()
+             if term_names(m) and s in chosen}
+    if not which:
+        return []
+    size = {}
+    if raw is not None and t is not None:
+        terms = survey_terms(diag, names, list(columns or {}))
+        if terms is not None and terms.sensors:
+            delta, _ = terms.correction(raw, t, columns or {})
+            for st in terms.sensors:
+                d = delta[:, st.index] @ np.asarray(cal.matrices[st.index]).T
+                size[st.name] = float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
+    out = []
+    for s, m in which.items():
+        line = (f"{s}: NOT exported: the calibration's model '{m}' also corrects "
+                f"{', '.join(term_names(m))}, which {fmt} cannot hold (an offset and a matrix "
+                "only); `bayescal apply` applies them")
+        if s in size:
+            line += f"; on the recording they correct by {size[s]:.3g} nT rms"
+        out.append(line)
+    return out
+
+
+def export_calibration(cal, fmt, raw=None, source=None, sensors=None, t=None, columns=None):
     """Export a calibration in format ``fmt`` and measure what it costs.
 
     Parameters
@@ -76,6 +111,11 @@ def export_calibration(cal, fmt, raw=None, source=None, sensors=None):
     sensors : list of str, optional
         Sensors to export, in the target's order (default: all, in the
         calibration's order, cut at what the target holds).
+    t : ndarray, shape (N,), optional
+        The times of ``raw`` (s): with them, the size of the chosen models'
+        terms that the target cannot hold is measured on ``raw``.
+    columns : dict of str to ndarray, optional
+        The recording's other columns (a temperature term reads its column).
 
     Returns
     -------
@@ -126,6 +166,7 @@ def export_calibration(cal, fmt, raw=None, source=None, sensors=None):
             notes.append(f"{e.name}: its axes are {e.loss.rotation_deg:.0f} deg from the output "
                          "frame (a mounting orientation?): the numbers are in its own axes; "
                          "the target's orientation setting must hold that rotation")
+    notes += _terms_notes(cal, names, chosen, fmt, raw, t, columns)
     for s in left_out:
         notes.append(f"{s}: not exported ({fmt} holds {exporter.max_sensors} sensors; "
                      "choose them with --sensor)")

@@ -9,7 +9,7 @@ from bayescal.io.outdir import atomic_path
 from bayescal.qa.accept import REQUIREMENTS, down3
 from bayescal.report.data import report_date
 from bayescal.report.layout import PdfDoc, fixed_date
-from bayescal.report.pages import DASH, METHODS, verdict
+from bayescal.report.pages import DASH, method_text, verdict
 
 __all__ = ["write_certificate"]
 
@@ -56,7 +56,7 @@ def write_certificate(acc, path):
             ["array", f"{cal.array} ({len(cal.names)} sensors: {', '.join(cal.names)}; "
                       f"reference {cal.reference})"],
             ["calibration date", date or "not recorded in the calibration"],
-            ["calibration method", METHODS.get(cal.method, cal.method)],
+            ["calibration method", method_text(cal)],
             ["posterior", f"{verdict(cal)[0]}, {d.n} draws" if d.sampled
              else "none (point estimate only)"],
             ["calibration file", f"{cal_file}  (sha256 {_sha(cal_file)})"],

@@ -25,6 +25,8 @@ DASH = "–"
 METHODS = {"bayes": "Bayesian joint posterior of the whole array (emcee, ArviZ diagnostics)",
            "ls": "least squares, the seed paper's two stages (ellipsoid fit, then Procrustes)",
            "truth": "simulated truth (no estimate)"}
+PATH_TEXT = {"psis": "a Gaussian of the exact posterior, checked and reweighted by PSIS",
+             "mcmc": "emcee on the exact posterior"}
 QUANTITY_ROWS = (  # key, label, components, format
     ("offset_nT", "offset (nT)", "xyz", "{:.2f}"),
     ("scale", "scale factor k", "xyz", "{:.6f}"),
@@ -118,6 +120,24 @@ def _res(cal, key, which):
     return ((cal.residuals or {}).get(key) or {}).get(which)
 
 
+def method_text(cal):
+    """The calibration's method in words, with the posterior's path where there is one.
+
+    A Bayesian run's draws come either from emcee or from a Gaussian checked by
+    PSIS (``diagnostics["posterior_path"]``); the line says which, and the k-hat.
+    """
+    d = cal.diagnostics or {}
+    if cal.method != "bayes":
+        return METHODS.get(cal.method, cal.method)
+    how = PATH_TEXT.get(d.get("posterior_path"))
+    if how is None:
+        return METHODS["bayes"]
+    if d.get("posterior_path") == "psis" and d.get("psis_khat") is not None:
+        how += f" (k-hat {d['psis_khat']:.2f})"
+    what = "the sensor" if len(cal.names) == 1 else "the whole array"
+    return f"Bayesian joint posterior of {what} ({how}; ArviZ diagnostics)"
+
+
 def summary_page(doc, cal, draws, date, recording, array, notes=(), table=None):
     """Page 1: what was calibrated, the verdict and the headline numbers."""
     p = doc.page("Calibration report")
@@ -132,7 +152,7 @@ def summary_page(doc, cal, draws, date, recording, array, notes=(), table=None):
         ["array", f"{cal.array} ({len(cal.names)} sensors{stype}: {', '.join(cal.names)})"],
         ["reference sensor", f"{cal.reference} (its frame is the output frame)"],
         *([["date", date]] if date else []),  # no row at all when nothing records one
-        ["method", METHODS.get(cal.method, cal.method)],
+        ["method", method_text(cal)],
         ["epochs", fmt(d.get("epochs"), "{:.0f}")
          + (f" (total field from {_field_source(d, src)})" if src else "")],
         ["total field", ft_text],
