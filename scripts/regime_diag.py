@@ -77,6 +77,10 @@ def main(argv=None):
                 "matrix": V._pct(V._pool([r], "matrix")),
                 "z_offsets": round(V._zrms([r], "offsets"), 2),
                 "z_matrix": round(V._zrms([r], "matrix"), 2),
+                "tensor": (f"{100 * r['tensor']['inside'] / r['tensor']['total']:.0f} %"
+                           if "tensor" in r else None),
+                "z_off": [round(z, 2) for z in r.get("offsets", {}).get("z", [])],
+                "z_mat": [round(z, 2) for z in r.get("matrix", {}).get("z", [])],
                 "path": d.get("posterior_path"), "khat": d.get("psis_khat"),
                 "khat_collapsed": d.get("psis_khat_collapsed"), "rhat": d.get("rhat_max"),
                 "walkers": d.get("walkers"), "steps": d.get("steps"),
