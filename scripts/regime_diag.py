@@ -11,6 +11,8 @@ Usage::
     python scripts/regime_diag.py planar/3000/fluxgate/ring8 sphere/300/fluxgate/cross4 --k 0
     CALNOISE=1 python scripts/regime_diag.py planar/3000/mems/cross4   # noise in the
         # calibrated frame (the likelihood's assumption) instead of in raw counts
+    RAWNOISE=1 python scripts/regime_diag.py planar/3000/mems/cross4   # the likelihood
+        # with raw-axis noise (ExactModel.NOISE_FRAME = "raw")
 """
 
 from __future__ import annotations
@@ -63,6 +65,9 @@ def main(argv=None):
     p.add_argument("--max-seconds", type=float, default=60.0)
     args = p.parse_args(argv)
     V.bayescal.calibrate = _capturing
+    if os.environ.get("RAWNOISE"):
+        from bayescal.bayes.exact import ExactModel
+        ExactModel.NOISE_FRAME = "raw"
     if os.environ.get("CALNOISE"):
         V.simulate = _calibrated_noise
     for reg in args.regimes:

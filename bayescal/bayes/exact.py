@@ -103,12 +103,22 @@ class ExactModel(CentredModel):
         The field direction's density on the sphere: uniform, or the profiled angular
         central Gaussian learnt from the data (:mod:`bayescal.bayes.direction`; its
         per-epoch sum makes the cost grow with N). Ignored on a planar turn.
+    noise_frame : {"calibrated", "raw"}, optional
+        Where each sensor's noise is isotropic: in the calibrated frame (``s_i^2 I``), or per
+        raw axis (``s_i^2 A_i A_i^T``, ``A_i = M_i / det(M_i)^(1/3)``, so ``s_i`` keeps its
+        meaning for a conformal M); the class attribute ``NOISE_FRAME`` by default
+        (method.md section 9, "The noise frame").
     """
+
+    NOISE_FRAME = "calibrated"
 
     def __init__(self, readings, F, ref, centre, free_field, field_prior, priors,
                  epoch_weights=None, chunk=20000, planar_normal=None, direction="uniform",
-                 anchor=None):
+                 anchor=None, noise_frame=None):
         x = np.asarray(readings, float)
+        self.noise_frame = self.NOISE_FRAME if noise_frame is None else noise_frame
+        if self.noise_frame not in ("calibrated", "raw"):
+            raise ValueError(f"noise_frame {self.noise_frame!r}: not 'calibrated' or 'raw'")
         N, S, _ = x.shape
         self.N, self.S, self.ref = N, S, ref
         self.layout = Layout(S, ref, free_field)
@@ -178,7 +188,8 @@ class ExactModel(CentredModel):
         return ExactModel(self._x, self._F, self.ref, (offsets, matrices), self.free_field,
                           self.field_prior, self.priors, epoch_weights=self.epoch_weights,
                           planar_normal=self.normal if self.planar else None,
-                          direction=self.direction, anchor=self.anchor)
+                          direction=self.direction, anchor=self.anchor,
+                          noise_frame=self.noise_frame)
 
     # ----------------------------------------------------------------- parameters
     def unpack(self, theta):
@@ -262,21 +273,52 @@ class ExactModel(CentredModel):
             lp -= np.log(F)
         return lp
 
-    def _norm(self, s, Wt, F, fh=None):
+    def _norm(self, s, Wt, F, fh=None, prec=None):
         """Normalisers and Jacobian that do not depend on the epochs' values, per walker.
 
         Sphere: the mean's radial dimension (``W^1/2``) and the direction's density
         ``1 / 4 pi F^2``; planar: the mean's axial and radial dimensions (``W``)
         and the azimuth's density on its circle ``1 / 2 pi B_h`` (``fh = B_h / F0``).
+        ``prec`` (raw-axis noise): log det of the mean's precision and the precisions of
+        the radial and axial residuals, in place of ``3 log W``, W and W.
         """
         n = self.n_eff
-        out = -3.0 * n * np.log(s).sum(axis=1) - 1.5 * n * np.log(Wt)
+        ld, wr, wa = (3.0 * np.log(Wt), Wt, Wt) if prec is None else prec
+        out = -3.0 * n * np.log(s).sum(axis=1) - 0.5 * n * ld
         if fh is not None:
-            return out + n * np.log(Wt) - n * np.log(fh)
-        out = out + 0.5 * n * np.log(Wt)
+            return out + 0.5 * n * (np.log(wr) + np.log(wa)) - n * np.log(fh)
+        out = out + 0.5 * n * np.log(wr)
         if self.free_field:
             out = out - 2.0 * n * np.log(F / self.F0)
         return out
+
+    @staticmethod
+    def _precisions(M, s):
+        """Raw-axis noise: each sensor's calibrated noise precision ``(s^2 A A^T)^-1`` (W, S, 3, 3).
+
+        ``A = M / det(M)^(1/3)``: the noise isotropic per raw axis, ``s`` its calibrated sd
+        for a conformal M (where the model is the calibrated-frame one exactly).
+        """
+        Mi = np.linalg.inv(M)
+        d23 = np.abs(np.linalg.det(M)) ** (2.0 / 3.0) / s**2
+        return d23[..., None, None] * np.einsum("wsba,wsbc->wsac", Mi, Mi)
+
+    @staticmethod
+    def _scalar_precisions(Ptot, a=None):
+        """Log det of the mean's precision and the precisions of its radial and axial residuals.
+
+        The mean's covariance is ``Sigma = Ptot^-1``; the radial residual's variance, which is
+        ``n_k^T Sigma n_k`` at epoch k, is taken as its mean over the directions: ``tr Sigma / 3``
+        on the sphere, ``(tr Sigma - a^T Sigma a) / 2`` across the axis a of a planar turn
+        (whose axial residual has ``a^T Sigma a`` exactly).
+        """
+        Sig = np.linalg.inv(Ptot)
+        tr = np.einsum("wii->w", Sig)
+        ld = np.linalg.slogdet(Ptot)[1]
+        if a is None:
+            return ld, 3.0 / tr, 3.0 / tr
+        va = np.einsum("wa,wab,wb->w", a, Sig, a)
+        return ld, 2.0 / (tr - va), 1.0 / va
 
     def _fh2(self, F, beta):
         """(B_h / F0)^2 = (F^2 - beta^2) / F0^2 of a planar turn."""
@@ -295,11 +337,20 @@ class ExactModel(CentredModel):
         w = 1.0 / s**2
         Wt = w.sum(axis=1)
         H = self._H(off, M)
-        t1 = np.einsum("ws,wsa->w", w, np.sum((H @ self.Suu) * H, axis=3))
-        Hw = np.einsum("ws,wsab->wab", w, H)
-        t2 = np.sum((Hw @ self.Suu) * Hw, axis=(1, 2)) / Wt
-        rel = -0.5 * (t1 - t2)
-        G = Hw / Wt[:, None, None]                                  # (W, 3, d)
+        if self.noise_frame == "raw":
+            P = self._precisions(M, s)                              # (W, S, 3, 3)
+            K = np.einsum("wsad,wsbd->wsab", H @ self.Suu, H)
+            t1 = np.einsum("wsab,wsab->w", P, K)
+            Hw = np.einsum("wsab,wsbd->wad", P, H)                  # Ptot G
+            Ptot = P.sum(axis=1)
+            G = np.linalg.solve(Ptot, Hw)
+            rel = -0.5 * (t1 - np.sum((Hw @ self.Suu) * G, axis=(1, 2)))
+        else:
+            t1 = np.einsum("ws,wsa->w", w, np.sum((H @ self.Suu) * H, axis=3))
+            Hw = np.einsum("ws,wsab->wab", w, H)
+            t2 = np.sum((Hw @ self.Suu) * Hw, axis=(1, 2)) / Wt
+            rel = -0.5 * (t1 - t2)
+            G = Hw / Wt[:, None, None]                              # (W, 3, d)
         B = np.einsum("wab,wac->wbc", G, G)
         B[:, :3, :] += G
         B[:, :, :3] += G.transpose(0, 2, 1)
@@ -314,8 +365,9 @@ class ExactModel(CentredModel):
             c[:, 0] = 0.0
         fh = None
         ax = 0.0
+        a = self.axis(M) if beta is not None else None
+        prec = None if self.noise_frame != "raw" else self._scalar_precisions(Ptot, a)
         if beta is not None:
-            a = self.axis(M)
             JG = G.copy()
             JG[:, :, :3] += np.eye(3)
             g = np.einsum("wa,wad->wd", a, JG)                     # a . bbar / F0 = g . u
@@ -329,9 +381,10 @@ class ExactModel(CentredModel):
             fh = f
         c[:, 2:] = B[:, self._iu[0], self._iu[1]] * self._mult
         ssq = np.sum((c @ self.Psi) * c, axis=1) / f**2
-        scal = -0.5 * Wt * (ssq + ax)
+        wr, wa = (Wt, Wt) if prec is None else prec[1:]
+        scal = -0.5 * (wr * ssq + wa * ax)
         _, logdet = np.linalg.slogdet(M)
-        out = rel + scal + self.n_eff * logdet.sum(axis=1) + self._norm(s, Wt, F, fh)
+        out = rel + scal + self.n_eff * logdet.sum(axis=1) + self._norm(s, Wt, F, fh, prec)
         if self.direction == "acg":
             out = out + self.directions.log_density(G)
         elif self.direction == "conditional":
@@ -395,9 +448,21 @@ class ExactModel(CentredModel):
             w = 1.0 / s**2
             Wt = w.sum(axis=1)
             b = np.einsum("wsab,wnsb->wnsa", M, x[None] - off[:, None]) / self.F0
-            bbar = np.einsum("ws,wnsa->wna", w, b) / Wt[:, None, None]
-            dev = np.sum((b - bbar[:, :, None]) ** 2, axis=3)
-            rel = -0.5 * np.einsum("n,ws,wns->w", om, w, dev)
+            prec = None
+            if self.noise_frame == "raw":
+                with np.errstate(all="ignore"):
+                    P = self._precisions(np.where(ok[:, None, None, None], M, np.eye(3)), s)
+                Ptot = P.sum(axis=1)
+                bbar = np.linalg.solve(Ptot[:, None], np.einsum("wsab,wnsb->wna", P, b)[
+                    ..., None])[..., 0]
+                dv = b - bbar[:, :, None]
+                rel = -0.5 * np.einsum("n,wnsa,wsab,wnsb->w", om, dv, P, dv)
+                prec = self._scalar_precisions(Ptot, self.axis(M) if self.planar else None)
+            else:
+                bbar = np.einsum("ws,wnsa->wna", w, b) / Wt[:, None, None]
+                dev = np.sum((b - bbar[:, :, None]) ** 2, axis=3)
+                rel = -0.5 * np.einsum("n,ws,wns->w", om, w, dev)
+            wr, wa = (Wt, Wt) if prec is None else prec[1:]
             fk = (F / self.F0)[:, None] if self.free_field else self._f[None]
             fh = None
             with np.errstate(all="ignore"):
@@ -407,13 +472,14 @@ class ExactModel(CentredModel):
                     fh = np.sqrt(self._fh2(F, th[sl, -1]))
                     rho2 = np.sum(bbar**2, axis=2) - z**2
                     den = 2.0 * fh[:, None] * (1.0 if self.free_field else fk)
-                    r2 = ((rho2 - (fk**2 - bb**2)) / den) ** 2 + (z - bb) ** 2
+                    r2 = (wr[:, None] * ((rho2 - (fk**2 - bb**2)) / den) ** 2
+                          + wa[:, None] * (z - bb) ** 2)
                 else:
-                    r2 = ((np.sum(bbar**2, axis=2) - fk**2) / (2.0 * fk)) ** 2
-            scal = -0.5 * Wt * (r2 @ om)
+                    r2 = wr[:, None] * ((np.sum(bbar**2, axis=2) - fk**2) / (2.0 * fk)) ** 2
+            scal = -0.5 * (r2 @ om)
             _, logdet = np.linalg.slogdet(M)
             with np.errstate(all="ignore"):
-                v = (rel + scal + self.n_eff * logdet.sum(axis=1) + self._norm(s, Wt, F, fh)
+                v = (rel + scal + self.n_eff * logdet.sum(axis=1) + self._norm(s, Wt, F, fh, prec)
                      + self.log_prior(off, M, sig, F))
                 if self.direction == "acg":
                     v = v + acg_profile(bbar, om, iters=1000, tol=1e-13)[0]

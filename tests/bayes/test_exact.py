@@ -169,3 +169,45 @@ def test_mems_sized_errors_with_the_fluxgate_prior_do_not_crash(cross):
     assert d["psis_khat"] is None or np.isfinite(d["psis_khat"])
     assert np.all(np.isfinite(cal.offsets)) and np.all(np.isfinite(cal.matrices))
     assert isinstance(d["converged"], bool)
+
+
+def _raw_frame_model(array, attitudes, drift, n=300, seed=4):
+    """MEMS-sized errors (anisotropic M), the exact model with raw-axis noise."""
+    from bayescal.bayes.ridge import planar_normal
+    rng = np.random.default_rng(seed)
+    errors = draw_errors(len(array.names), array.ref_index, "mems", noise_nT=None, rng=rng,
+                         ranges="mems")
+    s = simulate(array, n=n, noise_nT=[e.noise_nT for e in errors], attitudes=attitudes,
+                 seed=seed, errors=errors, drift_nT=drift)
+    x = s.recording.stacked(array.names)
+    free = not drift
+    F = np.full(n, array.field.total()) if free else s.recording.f_ref
+    normal = planar_normal(x, array.ref_index, np.ones(n)) if attitudes == "planar" else None
+    args = (x, F, array.ref_index, (s.truth.offsets + 30.0, s.truth.matrices * 1.002), free,
+            (array.field.total(), array.field.sd_nT), [priors_for("mems")] * len(array.names))
+    raw = ExactModel(*args, planar_normal=normal, noise_frame="raw")
+    cal = ExactModel(*args, planar_normal=normal, noise_frame="calibrated")
+    th = raw.pack(s.truth.offsets, s.truth.matrices, s.truth.noise, array.field.total())
+    return s, raw, cal, th
+
+
+@pytest.mark.parametrize("attitudes,drift", [("sphere", 0.0), ("sphere", 30.0),
+                                             ("planar", 0.0)])
+def test_raw_axis_noise_moments_equal_epoch_by_epoch(cross, attitudes, drift):
+    """The raw-axis noise model from moments equals its per-epoch evaluation, and differs
+    from the calibrated-frame model on anisotropic matrices; it is that model where every
+    matrix is conformal (a rotation times a scale)."""
+    s, raw, cal, th0 = _raw_frame_model(cross, attitudes, drift)
+    rng = np.random.default_rng(1)
+    th = th0 + rng.standard_normal((6, raw.ndim)) * 1e-3 * np.maximum(1.0, np.abs(th0))
+    a, b = raw.log_prob(th), raw.log_prob_naive(th)
+    assert np.all(np.isfinite(a))
+    np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-6)
+    assert np.max(np.abs(a - cal.log_prob(th))) > 1.0
+    # conformal matrices h_i R_i (the reference's upper triangular: h I): the same density
+    R = np.linalg.qr(rng.standard_normal((4, 3, 3)))[0]
+    R *= np.sign(np.linalg.det(R))[:, None, None]
+    R[cross.ref_index] = np.eye(3)
+    M = np.array([1.01, 0.98, 1.03, 0.99])[:, None, None] * R
+    tc = raw.pack(s.truth.offsets, M, s.truth.noise, cross.field.total())
+    np.testing.assert_allclose(raw.log_prob_naive(tc), cal.log_prob_naive(tc), rtol=1e-10)
