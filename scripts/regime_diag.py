@@ -11,6 +11,8 @@ Usage::
     python scripts/regime_diag.py planar/3000/fluxgate/ring8 sphere/300/fluxgate/cross4 --k 0
     CALNOISE=1 python scripts/regime_diag.py planar/3000/mems/cross4   # noise in the
         # calibrated frame (the likelihood's assumption) instead of in raw counts
+    RAWNOISE=1 python scripts/regime_diag.py planar/3000/mems/cross4   # the likelihood
+        # with raw-axis noise (ExactModel.NOISE_FRAME = "raw")
 """
 
 from __future__ import annotations
@@ -63,6 +65,9 @@ def main(argv=None):
     p.add_argument("--max-seconds", type=float, default=60.0)
     args = p.parse_args(argv)
     V.bayescal.calibrate = _capturing
+    if os.environ.get("RAWNOISE"):
+        from bayescal.bayes.exact import ExactModel
+        ExactModel.NOISE_FRAME = "raw"
     if os.environ.get("CALNOISE"):
         V.simulate = _calibrated_noise
     for reg in args.regimes:
@@ -77,6 +82,10 @@ def main(argv=None):
                 "matrix": V._pct(V._pool([r], "matrix")),
                 "z_offsets": round(V._zrms([r], "offsets"), 2),
                 "z_matrix": round(V._zrms([r], "matrix"), 2),
+                "tensor": (f"{100 * r['tensor']['inside'] / r['tensor']['total']:.0f} %"
+                           if "tensor" in r else None),
+                "z_off": [round(z, 2) for z in r.get("offsets", {}).get("z", [])],
+                "z_mat": [round(z, 2) for z in r.get("matrix", {}).get("z", [])],
                 "path": d.get("posterior_path"), "khat": d.get("psis_khat"),
                 "khat_collapsed": d.get("psis_khat_collapsed"), "rhat": d.get("rhat_max"),
                 "walkers": d.get("walkers"), "steps": d.get("steps"),
