@@ -61,6 +61,11 @@ def main(argv=None):
     p.add_argument("--k", type=int, nargs="+", default=[0], help="array indices")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-seconds", type=float, default=60.0)
+    p.add_argument("--direction", default=None,
+                   choices=["uniform", "auto", "conditional", "acg"],
+                   help="the field direction's density (default: the engine's)")
+    p.add_argument("--bias-check", default=None, choices=["auto", "always", "off"],
+                   help="the bias check (default: the pipeline's)")
     args = p.parse_args(argv)
     V.bayescal.calibrate = _capturing
     if os.environ.get("CALNOISE"):
@@ -69,12 +74,18 @@ def main(argv=None):
         att, n, kind, arr = reg.split("/")
         for k in args.k:
             CAP.clear()
-            r = V.one_case((att, int(n), kind, arr), k, args.seed, max_seconds=args.max_seconds)
+            r = V.one_case((att, int(n), kind, arr), k, args.seed, max_seconds=args.max_seconds,
+                           **V.engine_options(args))
             d = CAP.get("diag", {})
             print(json.dumps({
                 "regime": reg, "k": k, "error": r.get("error"), "converged": r.get("converged"),
                 "seconds": r.get("seconds"), "offsets": V._pct(V._pool([r], "offsets")),
                 "matrix": V._pct(V._pool([r], "matrix")),
+                "tensor": (V._pct((r["tensor"]["inside"], r["tensor"]["total"]))
+                           if "tensor" in r else None),
+                "direction": d.get("direction_density"),
+                "bias": {k: (d.get("bias_check") or {}).get(k)
+                         for k in ("checked", "significant", "z_max")},
                 "z_offsets": round(V._zrms([r], "offsets"), 2),
                 "z_matrix": round(V._zrms([r], "matrix"), 2),
                 "path": d.get("posterior_path"), "khat": d.get("psis_khat"),

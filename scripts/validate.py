@@ -93,8 +93,11 @@ def _array(key, kind, give_type):
     return a
 
 
-def one_case(regime, k, seed, give_type=False, max_seconds=60.0, n_draws=300):
-    """Simulate, calibrate and check one array of one regime. Returns a dict."""
+def one_case(regime, k, seed, give_type=False, max_seconds=60.0, n_draws=300, **options):
+    """Simulate, calibrate and check one array of one regime. Returns a dict.
+
+    ``options`` (e.g. ``direction``, ``bias_check``) are passed to :func:`bayescal.calibrate`.
+    """
     att_key, n, kind, akey = regime
     ss = np.random.SeedSequence([seed, LENGTHS.index(n) if n in LENGTHS else n,
                                  list(ATTITUDES).index(att_key), KINDS.index(kind),
@@ -114,7 +117,7 @@ def one_case(regime, k, seed, give_type=False, max_seconds=60.0, n_draws=300):
     t0 = time.perf_counter()
     try:
         cal, post = bayescal.calibrate(sim.recording, array, method="bayes", seed=cal_seed,
-                                       max_seconds=max_seconds)
+                                       max_seconds=max_seconds, **options)
     except Exception as exc:
         out.update(error=f"{type(exc).__name__}: {exc}"[:300], seconds=time.perf_counter() - t0,
                    trace=traceback.format_exc(limit=3)[-600:])
@@ -304,6 +307,16 @@ def write_report(results, args, out, seconds):
     return allrow
 
 
+def engine_options(args):
+    """The ``--direction`` and ``--bias-check`` options as :func:`bayescal.calibrate` takes them."""
+    out = {}
+    if getattr(args, "direction", None):
+        out["direction"] = args.direction
+    if getattr(args, "bias_check", None):
+        out["bias_check"] = False if args.bias_check == "off" else args.bias_check
+    return out
+
+
 def regimes(args):
     """The regimes to run, from the options."""
     if args.quick:
@@ -325,6 +338,11 @@ def main(argv=None):
     p.add_argument("--arrays-of", nargs="+", default=list(ARRAYS), choices=list(ARRAYS))
     p.add_argument("--max-seconds", type=float, default=60.0)
     p.add_argument("--draws", type=int, default=300, help="posterior draws for the bands")
+    p.add_argument("--direction", default=None,
+                   choices=["uniform", "auto", "conditional", "acg"],
+                   help="the field direction's density (default: the engine's)")
+    p.add_argument("--bias-check", default=None, choices=["auto", "always", "off"],
+                   help="the bias check (default: the pipeline's)")
     p.add_argument("--out", default=str(REPO / "reports"))
     p.add_argument("--report-from", metavar="JSON",
                    help="only rewrite the report from a (partial) validation_results.json")
@@ -346,7 +364,8 @@ def main(argv=None):
     partial = out / "validation_results.json"
     for reg in regs:
         for k in range(args.arrays):
-            r = one_case(reg, k, args.seed, args.give_type, args.max_seconds, args.draws)
+            r = one_case(reg, k, args.seed, args.give_type, args.max_seconds, args.draws,
+                         **engine_options(args))
             results.append(r)
             partial.write_text(json.dumps({"argv": argv, "partial": True, "results": results,
                                            "seconds": time.perf_counter() - t0},

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import stats
 
+from bayescal.bayes.anchored import anchored_fit
 from bayescal.bayes.conflict import resolve_priors
 from bayescal.bayes.direction import direction_density
 from bayescal.bayes.exact import ExactModel
@@ -27,7 +28,7 @@ from bayescal.bayes.marginal import MarginalModel
 from bayescal.bayes.model import ArrayModel, epoch_residuals
 from bayescal.bayes.ridge import importance as ridge_importance
 from bayescal.bayes.ridge import planar_normal
-from bayescal.bayes.ridgepath import ridge_mcmc, ridge_start_fit
+from bayescal.bayes.ridgepath import ridge_mcmc
 from bayescal.bayes.sampler import (
     LaplaceProposal,
     SamplerResult,
@@ -255,7 +256,7 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
         # the ridge coordinates (bayescal.bayes.ridge): the Laplace fit of the exact posterior
         # there, checked by PSIS; emcee in them when the check fails
         try:
-            rf = ridge_start_fit(model, exact, imp, phi_map)
+            rf = anchored_fit(model, exact, imp, phi_map)
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):
             rf = None
         if rf is not None:

@@ -301,6 +301,40 @@ def _ascend(f, z0, max_iter=30, tol=1e-2):
     return z, fz, False
 
 
+def _polish(f, z0, gtol=0.05, max_iter=400, h=1e-3):
+    """BFGS to the mode of f from z0, in coordinates whitened so its Hessian is about -I.
+
+    :func:`_ascend` stops when one step's predicted gain is small, which on a curved
+    posterior (the conditional direction density of a tilted turn) leaves it many sds
+    short of the mode. Here the gradient is central differences of step ``h`` (whitened
+    units, one vectorised call) and convergence is judged by its norm: in these
+    coordinates ``|g|`` is about the distance to the mode in posterior sds. Returns
+    ``(z, |g| at z)``; never a point below the start.
+    """
+    from scipy.optimize import minimize
+
+    n = len(z0)
+    E = np.eye(n) * h
+    best = {"z": np.asarray(z0, float), "f": -np.inf, "g": np.inf}
+
+    def fg(z):
+        v = f(np.vstack([z[None], z + E, z - E]))
+        if not np.isfinite(v[0]):
+            return 1e300, np.zeros(n)
+        g = (v[1:n + 1] - v[n + 1:]) / (2 * h)
+        g = np.where(np.isfinite(g), g, 0.0)
+        if v[0] > best["f"]:
+            best.update(z=z.copy(), f=float(v[0]), g=float(np.linalg.norm(g)))
+        return -v[0], -g
+
+    with np.errstate(all="ignore"):
+        fg(best["z"])
+        if np.isfinite(best["f"]):
+            minimize(fg, best["z"], jac=True, method="BFGS",
+                     options={"gtol": gtol / np.sqrt(n), "maxiter": max_iter})
+    return best["z"], best["g"]
+
+
 @dataclass
 class RidgeFit:
     """The Laplace fit of the ridge posterior, in whitened coordinates.
@@ -316,6 +350,7 @@ class RidgeFit:
     basis: np.ndarray
     z_mode: np.ndarray
     cov_z: np.ndarray
+    grad_norm: float = float("nan")   # |gradient| at the mode, whitened units (~ sds to go)
 
     def theta(self, z):
         """Ridge coordinates of whitened points z (W, n)."""
@@ -336,7 +371,7 @@ def _whiten(C):
     return v * np.sqrt(w)
 
 
-def fit(ridge, start, cov, rounds=8):
+def fit(ridge, start, cov, rounds=8, polish=3, gtol=0.05):
     """Mode and Laplace covariance of the ridge posterior, from an exact-model start.
 
     Parameters
@@ -350,6 +385,12 @@ def fit(ridge, start, cov, rounds=8):
         whitens the problem for the first Newton steps.
     rounds : int
         Newton ascents, each in coordinates whitened by the previous Hessian.
+    polish : int
+        Then at most this many BFGS polishes (:func:`_polish`), each followed by a
+        Hessian re-taken at its end, until a polish moves less than half a
+        whitened unit; the fit's ``grad_norm`` is the gradient's norm at the mode.
+    gtol : float
+        The gradient norm (whitened units) the polish stops at.
 
     Returns
     -------
@@ -375,7 +416,18 @@ def fit(ridge, start, cov, rounds=8):
         origin = rf.theta(z)[0]
         if done and np.linalg.norm(z) < 1.0:
             break
-    rf = RidgeFit(ridge, origin, B, np.zeros(n), np.eye(n))
+    g = np.inf
+    for _ in range(polish):
+        rf = RidgeFit(ridge, origin, B, np.zeros(n), np.eye(n))
+        z, g = _polish(rf.log_prob, np.zeros(n), gtol=gtol)
+        origin = rf.theta(z)[0]
+        H = _local_hessian(RidgeFit(ridge, origin, B, np.zeros(n), np.eye(n)).log_prob,
+                           np.zeros(n))
+        if np.all(np.isfinite(H)):
+            B = B @ _basis(H)
+        if np.linalg.norm(z) < 0.5:
+            break
+    rf = RidgeFit(ridge, origin, B, np.zeros(n), np.eye(n), grad_norm=float(g))
     rf.cov_z = _curvature_corrected(rf.log_prob, np.zeros(n), np.eye(n))
     return rf
 
