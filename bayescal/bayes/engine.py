@@ -439,8 +439,8 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
         The field direction's density (:mod:`bayescal.bayes.direction`; method.md section
         12). ``auto`` is ``conditional`` (the likelihood given the epochs' directions) where
         the centre calibration's directions cover less than 90 % of the sphere, uniform
-        otherwise. The default stays uniform: on the honesty study's partial turns the
-        engine does not yet deliver the unbiased mode the conditional model has.
+        otherwise (its ridge fit anchored by :mod:`bayescal.bayes.anchored`). The default
+        stays uniform: its intervals are not as good on every partial turn (section 12).
 
     Returns
     -------
