@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from bayescal.bayes.ridge import RidgeModel, fit, planar_seed
+from bayescal.bayes.planarseed import planar_map_seed
+from bayescal.bayes.ridge import RidgeModel, fit
 from bayescal.bayes.sampler import LaplaceProposal, run_until_converged
 
 __all__ = ["ridge_mcmc", "ridge_start_fit"]
@@ -20,7 +21,7 @@ def ridge_start_fit(model, exact, imp, phi_map, rounds=10):
     """The Laplace fit in ridge coordinates, from the best of three starts.
 
     The collapsed draws' best, the collapsed centre, and on a planar turn the
-    circles' geometric seed (:func:`bayescal.bayes.ridge.planar_seed`).
+    circles' seed (:func:`bayescal.bayes.planarseed.planar_map_seed`).
     """
     S, F0 = exact.S, exact.F0
     good = np.isfinite(imp.log_p) & np.all(np.isfinite(imp.theta), axis=1)
@@ -34,11 +35,13 @@ def ridge_start_fit(model, exact, imp, phi_map, rounds=10):
         starts.append(exact.unpack(imp.theta[int(np.argmax(np.where(good, imp.log_p, -np.inf)))]
                                    [None]))
     if model.planar:
-        # the seed's raw readings with the reference first, as planar_seed takes them
-        order = [model.ref, *model.others]
-        o, Ms, sg = planar_seed(model._x[:, order], model.epoch_weights, Fv)
-        back = np.argsort(order)
-        starts.append((o[back], Ms[back], np.maximum(sg[back], 1e-6 * F0), Fv))
+        # what the circles determine, the rest at the prior's mode (bayescal.bayes.planarseed)
+        try:
+            o, Ms, sg, _ = planar_map_seed(model._x, model.epoch_weights, model.ref, exact.priors,
+                                           float(np.ravel(Fv)[0]))
+            starts.append((o, Ms, np.maximum(sg, 1e-6 * F0), Fv))
+        except (np.linalg.LinAlgError, ValueError):
+            pass   # not an ellipse (too short an arc): the other starts
     cands = [model.pack(*(np.asarray(v, float).reshape(-1) if k == 3 else v
                           for k, v in enumerate(st)))
              for st in starts]
