@@ -14,7 +14,7 @@ from bayescal.bayes.planarseed import planar_map_seed
 from bayescal.bayes.ridge import RidgeModel, fit
 from bayescal.bayes.sampler import LaplaceProposal, run_until_converged
 
-__all__ = ["ridge_mcmc", "ridge_start_fit"]
+__all__ = ["along_scale_symmetry", "ridge_mcmc", "ridge_start_fit"]
 
 
 def ridge_start_fit(model, exact, imp, phi_map, rounds=10):
@@ -81,9 +81,69 @@ def ridge_start_fit(model, exact, imp, phi_map, rounds=10):
             rf, gain, lp = rf2, lp2 - lp, lp2
             if gain < 0.5:
                 break
+        if model.planar:
+            rf = _polished(model, rf)
         if not np.isfinite(rf.log_prob(rf.z_mode[None])[0]):
             raise ValueError("the ridge fit left the support")
     return rf
+
+
+def along_scale_symmetry(model, theta, log_h):
+    """Planar-model parameters moved along the turn's exact scale symmetry (method.md 9).
+
+    ``b -> h b + delta a``: every matrix and calibrated offset times ``h``, every noise
+    sd times ``h``, the calibrated offsets moved along the axis ``a`` so that the field's
+    axial component becomes ``beta'`` with ``(h B_h)^2 + beta'^2 = F^2``. The likelihood
+    is unchanged; only the prior (offsets, scales) and its Jacobians move.
+    Returns (len(log_h), ndim); NaN where ``h B_h > F``.
+    """
+    off, M, sig, F = model.unpack(theta[None])
+    beta = float(theta[-1])
+    a = model.axis(M)[0]
+    Bh2 = float(F[0] ** 2 - beta**2)
+    out = []
+    for lh in np.atleast_1d(log_h):
+        h = float(np.exp(lh))
+        rest = float(F[0] ** 2) - h * h * Bh2
+        if not rest > 0:
+            out.append(np.full(len(theta), np.nan))
+            continue
+        b2 = np.copysign(np.sqrt(rest), beta)
+        d = b2 - h * beta
+        da = np.linalg.solve(M[0], np.broadcast_to(a, off[0].shape)[..., None])[..., 0]
+        o2 = off[0] - (d / h) * da        # M^-1 a per sensor
+        out.append(model.pack(o2, h * M[0], h * sig[0], F[0], beta=b2))
+    return np.array(out)
+
+
+def _polished(model, rf):
+    """The ridge fit polished along the planar scale symmetry, refitted when it gains.
+
+    The trust-region fit crawls along this direction (the likelihood is flat along it, the
+    prior's curvature small and bent in the ridge coordinates); a one-dimensional search
+    of the exact log posterior along it from the mode, then one more fit from the best
+    point, kept when its log density is higher.
+    """
+    from scipy.optimize import minimize_scalar
+
+    mode = rf.ridge.to_exact(rf.theta(rf.z_mode[None]))[0][0]
+    lp = model.log_prob(mode[None])[0]
+
+    def neg(lh):
+        th = along_scale_symmetry(model, mode, lh)
+        v = model.log_prob(th)[0] if np.all(np.isfinite(th)) else -np.inf
+        return -v if np.isfinite(v) else np.inf
+
+    res = minimize_scalar(neg, bounds=(-0.1, 0.1), method="bounded",
+                          options={"xatol": 1e-7})
+    if not (np.isfinite(res.fun) and -res.fun > lp + 0.05):
+        return rf
+    start = along_scale_symmetry(model, mode, res.x)[0]
+    o, Mb, _, _ = model.unpack(start[None])
+    m2 = model.recentred(o[0], Mb[0])
+    rf2 = fit(RidgeModel(m2, start), start, _exact_cov(rf))
+    lp2 = model.log_prob(rf2.ridge.to_exact(rf2.theta(rf2.z_mode[None]))[0])[0]
+    return rf2 if np.isfinite(lp2) and lp2 > lp else rf
 
 
 def _exact_cov(rf):

@@ -52,22 +52,9 @@ def test_seed_in_plane_calibration_is_the_truth_up_to_the_scale_symmetry(request
     assert np.all(np.abs(off - s.truth.offsets) < 4 * pri[0].offset_sd_nT)
 
 
-def _fit_from(model, start, cov):
-    """ridge_start_fit's loop from one start (re-centred and refitted until it stops)."""
-    o, Mb, _, _ = model.unpack(start[None])
-    model = model.recentred(o[0], Mb[0])
-    rf = fit(RidgeModel(model, start), start, cov)
-    lp = rf.log_prob(rf.z_mode[None])[0]
-    for _ in range(10):
-        mode = rf.ridge.to_exact(rf.theta(rf.z_mode[None]))[0]
-        o, Mb, _, _ = model.unpack(mode)
-        model = model.recentred(o[0], Mb[0])
-        rf2 = fit(RidgeModel(model, mode[0]), mode[0], _exact_cov(rf))
-        lp2 = rf2.log_prob(rf2.z_mode[None])[0]
-        if not lp2 > lp + 0.5:
-            return rf2 if lp2 > lp else rf, max(lp, lp2)
-        rf, lp = rf2, lp2
-    return rf, lp
+def _mode_lp(model, rf):
+    """The exact model's log density at a ridge fit's mode."""
+    return model.log_prob(rf.ridge.to_exact(rf.theta(rf.z_mode[None]))[0])[0]
 
 
 def test_ridge_fit_on_a_planar_turn_reaches_the_fit_from_the_truth(request):
@@ -78,8 +65,8 @@ def test_ridge_fit_on_a_planar_turn_reaches_the_fit_from_the_truth(request):
     w = np.ones(len(x))
     normal = planar_normal(x, ref, w)
     assert normal is not None
-    # the centre the engine's collapsed fit would give on the sphere's model: 4 % high
-    centre = (s.truth.offsets * 0.0, s.truth.matrices * 1.04)
+    # a centre as the collapsed fit gives it on the sphere's model for many sensors: 9 % high
+    centre = (s.truth.offsets * 0.0, s.truth.matrices * 1.09)
     F = np.full(len(x), fp[0])
     model = ExactModel(x, F, ref, centre, True, fp, pri, planar_normal=normal)
     exact = ExactModel(x, F, ref, centre, True, fp, pri)
@@ -88,7 +75,8 @@ def test_ridge_fit_on_a_planar_turn_reaches_the_fit_from_the_truth(request):
     phi = np.concatenate([np.log(noise * 1.1), [fp[0]]])
     with np.errstate(all="ignore"):
         rf = ridge_start_fit(model, exact, imp, phi)
-        lp = rf.log_prob(rf.z_mode[None])[0]
         th_t = model.pack(s.truth.offsets, s.truth.matrices, noise, fp[0])
-        _, lp_t = _fit_from(model, th_t, _exact_cov(rf))
+        m_t = model.recentred(s.truth.offsets, s.truth.matrices)
+        rf_t = fit(RidgeModel(m_t, th_t), th_t, _exact_cov(rf))
+        lp, lp_t = _mode_lp(model, rf), _mode_lp(model, rf_t)
     assert lp > lp_t - 1.0, (lp, lp_t)
