@@ -83,9 +83,58 @@ def ridge_start_fit(model, exact, imp, phi_map, rounds=10):
                 break
         if model.planar:
             rf = _polished(model, rf)
+            for r in range(2):   # the second on draws of the first's fit
+                rf = quadratic_refit(rf, np.random.default_rng(len(rf.z_mode) + r))
         if not np.isfinite(rf.log_prob(rf.z_mode[None])[0]):
             raise ValueError("the ridge fit left the support")
     return rf
+
+
+def quadratic_refit(rf, rng, max_dim=64):
+    """The Laplace fit re-fitted to the exact log density at draws from it (planar turns).
+
+    The finite-difference Hessian at the mode is 10-20 % off the density's curvature over
+    its typical set in many directions at once (cross4, 3000 epochs of a planar turn: the
+    z rows, beta and the z offsets), which adds up to a log-weight sd of ~3.5 over 51
+    dimensions and a PSIS k-hat above 1. Least squares of the exact log density at
+    ``3 (k + 1) (k + 2) / 2`` Gaussian draws about the fit on ``[1, d, vech(d d^T)]``
+    gives the quadratic that fits it there; its maximum and inverse curvature (made
+    negative definite) replace the fit's when the maximum's log density is not lower.
+    Skipped above ``max_dim`` parameters (the regression's cost grows as k^6).
+    """
+    k = len(rf.z_mode)
+    if k > max_dim:
+        return rf
+    iu = np.triu_indices(k)
+    n = 3 * (k + 1) * (k + 2) // 2
+    L = np.linalg.cholesky(rf.cov_z)
+    d = rng.standard_normal((n, k)) @ L.T
+    lp = rf.log_prob(rf.z_mode + d)
+    ok = np.isfinite(lp)
+    if ok.sum() < 0.9 * n:
+        return rf
+    d, lp = d[ok], lp[ok]
+    mult = np.where(iu[0] == iu[1], 0.5, 1.0)
+    X = np.hstack([np.ones((len(d), 1)), d, d[:, iu[0]] * d[:, iu[1]] * mult])
+    c = np.linalg.lstsq(X, lp - lp.max(), rcond=None)[0]
+    g = c[1:k + 1]
+    H = np.zeros((k, k))
+    H[iu] = c[k + 1:]
+    H = H + np.triu(H, 1).T
+    w, v = np.linalg.eigh(-H)
+    if not np.all(np.isfinite(w)) or w.max() <= 0:
+        return rf
+    w = np.maximum(w, 1e-3 * w.max())
+    cov = (v / w) @ v.T
+    zm = rf.z_mode + cov @ g
+    lp0 = rf.log_prob(rf.z_mode[None])[0]
+    lp1 = rf.log_prob(zm[None])[0]
+    if not np.isfinite(lp1):
+        return rf
+    import dataclasses
+
+    return dataclasses.replace(rf, z_mode=zm if lp1 >= lp0 else rf.z_mode,
+                               cov_z=0.5 * (cov + cov.T))
 
 
 def along_scale_symmetry(model, theta, log_h):
