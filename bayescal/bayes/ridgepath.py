@@ -10,17 +10,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from bayescal.bayes.ridge import RidgeModel, fit, planar_seed
+from bayescal.bayes.planarseed import planar_map_seed
+from bayescal.bayes.ridge import RidgeModel, fit
 from bayescal.bayes.sampler import LaplaceProposal, run_until_converged
 
-__all__ = ["ridge_mcmc", "ridge_start_fit"]
+__all__ = ["along_scale_symmetry", "ridge_mcmc", "ridge_start_fit"]
 
 
 def ridge_start_fit(model, exact, imp, phi_map, rounds=10):
     """The Laplace fit in ridge coordinates, from the best of three starts.
 
     The collapsed draws' best, the collapsed centre, and on a planar turn the
-    circles' geometric seed (:func:`bayescal.bayes.ridge.planar_seed`).
+    circles' seed (:func:`bayescal.bayes.planarseed.planar_map_seed`).
     """
     S, F0 = exact.S, exact.F0
     good = np.isfinite(imp.log_p) & np.all(np.isfinite(imp.theta), axis=1)
@@ -34,11 +35,13 @@ def ridge_start_fit(model, exact, imp, phi_map, rounds=10):
         starts.append(exact.unpack(imp.theta[int(np.argmax(np.where(good, imp.log_p, -np.inf)))]
                                    [None]))
     if model.planar:
-        # the seed's raw readings with the reference first, as planar_seed takes them
-        order = [model.ref, *model.others]
-        o, Ms, sg = planar_seed(model._x[:, order], model.epoch_weights, Fv)
-        back = np.argsort(order)
-        starts.append((o[back], Ms[back], np.maximum(sg[back], 1e-6 * F0), Fv))
+        # what the circles determine, the rest at the prior's mode (bayescal.bayes.planarseed)
+        try:
+            o, Ms, sg, _ = planar_map_seed(model._x, model.epoch_weights, model.ref, exact.priors,
+                                           float(np.ravel(Fv)[0]))
+            starts.append((o, Ms, np.maximum(sg, 1e-6 * F0), Fv))
+        except (np.linalg.LinAlgError, ValueError):
+            pass   # not an ellipse (too short an arc): the other starts
     cands = [model.pack(*(np.asarray(v, float).reshape(-1) if k == 3 else v
                           for k, v in enumerate(st)))
              for st in starts]
@@ -78,9 +81,118 @@ def ridge_start_fit(model, exact, imp, phi_map, rounds=10):
             rf, gain, lp = rf2, lp2 - lp, lp2
             if gain < 0.5:
                 break
+        if model.planar:
+            rf = _polished(model, rf)
+            for r in range(2):   # the second on draws of the first's fit
+                rf = quadratic_refit(rf, np.random.default_rng(len(rf.z_mode) + r))
         if not np.isfinite(rf.log_prob(rf.z_mode[None])[0]):
             raise ValueError("the ridge fit left the support")
     return rf
+
+
+def quadratic_refit(rf, rng, max_dim=64):
+    """The Laplace fit re-fitted to the exact log density at draws from it (planar turns).
+
+    The finite-difference Hessian at the mode is 10-20 % off the density's curvature over
+    its typical set in many directions at once (cross4, 3000 epochs of a planar turn: the
+    z rows, beta and the z offsets), which adds up to a log-weight sd of ~3.5 over 51
+    dimensions and a PSIS k-hat above 1. Least squares of the exact log density at
+    ``3 (k + 1) (k + 2) / 2`` Gaussian draws about the fit on ``[1, d, vech(d d^T)]``
+    gives the quadratic that fits it there; its maximum and inverse curvature (made
+    negative definite) replace the fit's when the maximum's log density is not lower.
+    Skipped above ``max_dim`` parameters (the regression's cost grows as k^6).
+    """
+    k = len(rf.z_mode)
+    if k > max_dim:
+        return rf
+    iu = np.triu_indices(k)
+    n = 3 * (k + 1) * (k + 2) // 2
+    L = np.linalg.cholesky(rf.cov_z)
+    d = rng.standard_normal((n, k)) @ L.T
+    lp = rf.log_prob(rf.z_mode + d)
+    ok = np.isfinite(lp)
+    if ok.sum() < 0.9 * n:
+        return rf
+    d, lp = d[ok], lp[ok]
+    mult = np.where(iu[0] == iu[1], 0.5, 1.0)
+    X = np.hstack([np.ones((len(d), 1)), d, d[:, iu[0]] * d[:, iu[1]] * mult])
+    c = np.linalg.lstsq(X, lp - lp.max(), rcond=None)[0]
+    g = c[1:k + 1]
+    H = np.zeros((k, k))
+    H[iu] = c[k + 1:]
+    H = H + np.triu(H, 1).T
+    w, v = np.linalg.eigh(-H)
+    if not np.all(np.isfinite(w)) or w.max() <= 0:
+        return rf
+    w = np.maximum(w, 1e-3 * w.max())
+    cov = (v / w) @ v.T
+    zm = rf.z_mode + cov @ g
+    lp0 = rf.log_prob(rf.z_mode[None])[0]
+    lp1 = rf.log_prob(zm[None])[0]
+    if not np.isfinite(lp1):
+        return rf
+    import dataclasses
+
+    return dataclasses.replace(rf, z_mode=zm if lp1 >= lp0 else rf.z_mode,
+                               cov_z=0.5 * (cov + cov.T))
+
+
+def along_scale_symmetry(model, theta, log_h):
+    """Planar-model parameters moved along the turn's exact scale symmetry (method.md 9).
+
+    ``b -> h b + delta a``: every matrix and calibrated offset times ``h``, every noise
+    sd times ``h``, the calibrated offsets moved along the axis ``a`` so that the field's
+    axial component becomes ``beta'`` with ``(h B_h)^2 + beta'^2 = F^2``. The likelihood
+    is unchanged; only the prior (offsets, scales) and its Jacobians move.
+    Returns (len(log_h), ndim); NaN where ``h B_h > F``.
+    """
+    off, M, sig, F = model.unpack(theta[None])
+    beta = float(theta[-1])
+    a = model.axis(M)[0]
+    Bh2 = float(F[0] ** 2 - beta**2)
+    out = []
+    for lh in np.atleast_1d(log_h):
+        h = float(np.exp(lh))
+        rest = float(F[0] ** 2) - h * h * Bh2
+        if not rest > 0:
+            out.append(np.full(len(theta), np.nan))
+            continue
+        b2 = np.copysign(np.sqrt(rest), beta)
+        d = b2 - h * beta
+        da = np.linalg.solve(M[0], np.broadcast_to(a, off[0].shape)[..., None])[..., 0]
+        o2 = off[0] - (d / h) * da        # M^-1 a per sensor
+        out.append(model.pack(o2, h * M[0], h * sig[0], F[0], beta=b2))
+    return np.array(out)
+
+
+def _polished(model, rf):
+    """The ridge fit polished along the planar scale symmetry, refitted when it gains.
+
+    The trust-region fit crawls along this direction (the likelihood is flat along it, the
+    prior's curvature small and bent in the ridge coordinates); a one-dimensional search
+    of the exact log posterior along it from the mode, then one more fit from the best
+    point, kept when its log density is higher.
+    """
+    from scipy.optimize import minimize_scalar
+
+    mode = rf.ridge.to_exact(rf.theta(rf.z_mode[None]))[0][0]
+    lp = model.log_prob(mode[None])[0]
+
+    def neg(lh):
+        th = along_scale_symmetry(model, mode, lh)
+        v = model.log_prob(th)[0] if np.all(np.isfinite(th)) else -np.inf
+        return -v if np.isfinite(v) else np.inf
+
+    res = minimize_scalar(neg, bounds=(-0.1, 0.1), method="bounded",
+                          options={"xatol": 1e-7})
+    if not (np.isfinite(res.fun) and -res.fun > lp + 0.05):
+        return rf
+    start = along_scale_symmetry(model, mode, res.x)[0]
+    o, Mb, _, _ = model.unpack(start[None])
+    m2 = model.recentred(o[0], Mb[0])
+    rf2 = fit(RidgeModel(m2, start), start, _exact_cov(rf))
+    lp2 = model.log_prob(rf2.ridge.to_exact(rf2.theta(rf2.z_mode[None]))[0])[0]
+    return rf2 if np.isfinite(lp2) and lp2 > lp else rf
 
 
 def _exact_cov(rf):
