@@ -48,7 +48,6 @@ __all__ = [
     "fit",
     "importance",
     "planar_normal",
-    "planar_seed",
     "plane_noise",
 ]
 
@@ -501,35 +500,3 @@ def importance(rf, n, rng, df=30.0, ess_min=0.0, n_max=None):
         res = ImportanceResult(th, lp, lq, log_w, khat, khat_threshold(len(z)), ess, 0)
         if not res.ok or ess >= ess_min or len(z) + n > n_max:
             return res, z
-
-
-def planar_seed(x, weights, F):
-    """A start on a planar turn: identity matrices, offsets that put each circle on |B| = F.
-
-    Each sensor's raw readings lie on a circle about the axis (their least-variance
-    direction n_i, signs aligned with the reference's, index 0 of ``x``'s sensors
-    taken as given by the caller's order): the offset is the circle's mean minus
-    ``n_i sqrt(F^2 - rho_i^2)`` (``rho_i`` its rms radius), the sign the one of the
-    smaller offset, the same for every sensor; the noise sd the rms scatter across
-    the plane. Returns (offsets (S, 3), matrices (S, 3, 3), noise (S,)).
-    """
-    w = np.asarray(weights, float)
-    w = w / w.sum()
-    S = x.shape[1]
-    off, noise, normals, means, ax = [], [], [], [], []
-    for i in range(S):
-        m = w @ x[:, i]
-        d = x[:, i] - m
-        ev, vec = np.linalg.eigh((d * w[:, None]).T @ d)
-        n = vec[:, 0]
-        if normals and n @ normals[0] < 0:
-            n = -n
-        rho2 = float(ev[1] + ev[2])
-        normals.append(n)
-        means.append(m)
-        ax.append(np.sqrt(max(F**2 - rho2, 0.0)))
-        noise.append(np.sqrt(max(ev[0], 1e-12)))
-    s = 1.0 if abs(normals[0] @ means[0] - ax[0]) <= abs(normals[0] @ means[0] + ax[0]) else -1.0
-    for i in range(S):
-        off.append(means[i] - s * ax[i] * normals[i])
-    return np.array(off), np.repeat(np.eye(3)[None], S, axis=0), np.array(noise)
