@@ -93,8 +93,6 @@ def main(argv=None):
                          for k in ("checked", "significant", "z_max")},
                 "z_offsets": round(V._zrms([r], "offsets"), 2),
                 "z_matrix": round(V._zrms([r], "matrix"), 2),
-                "tensor": (f"{100 * r['tensor']['inside'] / r['tensor']['total']:.0f} %"
-                           if "tensor" in r else None),
                 "z_off": [round(z, 2) for z in r.get("offsets", {}).get("z", [])],
                 "z_mat": [round(z, 2) for z in r.get("matrix", {}).get("z", [])],
                 "path": d.get("posterior_path"), "khat": d.get("psis_khat"),
