@@ -414,6 +414,11 @@ def _array_models(rec_in, recording, array, units, cal, posterior, models, seed,
     return cal, posterior
 
 
+NO_BIAS_CHECK = ("the field directions' density is conditional (docs/method.md section 12): "
+                 "it removes the partial turn's bias in the model itself "
+                 "(--bias-check always runs the check)")
+
+
 def _bias_checked(post, x, F, array, fsrc, bayes_options, mode, seed, recording=None):
     """The posterior after :func:`bayescal.bayes.biascheck.check_and_correct`.
 
@@ -521,8 +526,12 @@ def _calibrate(recording, array, method="bayes", seed=0, progress=False, models=
         else:
             post = sample_posterior(x, F, array, ls, f_source=fsrc, seed=seed,
                                     progress=progress, **bayes_options)
-            if bias_check:   # partial coverage: a replicate of the data checks the fit's bias
+            if bias_check == "always" or (
+                    bias_check and post.diagnostics.get("direction_density") != "conditional"):
+                # partial coverage: a replicate of the data checks the fit's bias
                 post = _bias_checked(post, x, F, array, fsrc, bayes_options, bias_check, seed)
+            elif bias_check:
+                post.diagnostics["bias_check"] = {"checked": False, "reason": NO_BIAS_CHECK}
             if adjust is not None:
                 post = adjust(post)
         cal, diag = post.calibration, post.diagnostics

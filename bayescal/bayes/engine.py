@@ -408,7 +408,7 @@ class PosteriorResult:
 
 def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, robust=True,
                      max_seconds=300.0, max_steps=200_000, nwalkers=None, ess_min=400,
-                     rhat_max=1.01, path="auto", n_importance=4000, direction="uniform"):
+                     rhat_max=1.01, path="auto", n_importance=4000, direction="auto"):
     """Sample the joint posterior of an array calibration.
 
     Parameters
@@ -439,8 +439,8 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
         The field direction's density (:mod:`bayescal.bayes.direction`; method.md section
         12). ``auto`` is ``conditional`` (the likelihood given the epochs' directions) where
         the centre calibration's directions cover less than 90 % of the sphere, uniform
-        otherwise (its ridge fit anchored by :mod:`bayescal.bayes.anchored`). The default
-        stays uniform: its intervals are not as good on every partial turn (section 12).
+        otherwise (its ridge fit anchored by :mod:`bayescal.bayes.anchored`); the default
+        (section 12 has the measurements).
 
     Returns
     -------

@@ -63,6 +63,12 @@ def add_arguments(p):
                         "draws moved back by any significant shift; auto: when the attitudes "
                         "leave part of the sphere uncovered, which about doubles the time "
                         "(default: auto)")
+    p.add_argument("--direction", choices=("auto", "uniform", "conditional", "acg"),
+                   default="auto",
+                   help="the field directions' density in the array posterior (docs/method.md "
+                        "section 12): auto = conditional (the likelihood given each epoch's "
+                        "direction) when the attitudes cover less than 90 %% of the sphere, "
+                        "uniform otherwise (default: auto)")
     p.add_argument("--models", choices=("auto", "select", "base"), default="auto",
                    help="choose each sensor's model by PSIS-LOO among richer ones (per-axis "
                         "noise, AR(1) residuals, F_ref offset, offset drift, axis nonlinearity, "
@@ -164,7 +170,7 @@ def run(args):
     if args.method == "bayes":
         opts = {"max_seconds": args.max_seconds, "max_steps": args.max_steps,
                 "robust": not args.no_robust, "models": args.models,
-                "path": args.posterior_path,
+                "path": args.posterior_path, "direction": args.direction,
                 "bias_check": False if args.bias_check == "off" else args.bias_check}
     with OutputFolder(args.output) as out:  # locked now; files swapped in together at the end
         cal, posterior = calibrate(rec, array, method=args.method, seed=args.seed,

@@ -94,11 +94,9 @@ def test_no_bias_is_no_correction():
     assert not est.significant and est.critical > 3
 
 
-def test_mems_tilt_turn_bias_is_found_and_corrected(cross_array):
-    """MEMS-sized noise on a +-30 deg turn: without the check every z offset sits 4-5 sd off."""
+def _mems_tilt(cross_array):
     import copy
 
-    import bayescal
     from bayescal.simulate import simulate
 
     a = copy.deepcopy(cross_array)
@@ -107,11 +105,35 @@ def test_mems_tilt_turn_bias_is_found_and_corrected(cross_array):
         s.sensor_type = "mems"
     sim = simulate(a, n=1500, noise_nT=400.0, attitudes="tilt30", seed=1, ranges="mems",
                    tilt_deg=30.0)
+    return a, sim
+
+
+def _z_rms(cal, sim, names):
+    z = np.concatenate([(np.array(cal.sensors[s]["offset_nT"]["mean"]) - sim.truth.offsets[i])
+                        / np.array(cal.sensors[s]["offset_nT"]["sd"])
+                        for i, s in enumerate(names)])
+    return float(np.sqrt(np.mean(z**2)))
+
+
+def test_conditional_direction_density_needs_no_bias_check(cross_array):
+    """The default density on a partial turn is conditional: unbiased without the check."""
+    import bayescal
+
+    a, sim = _mems_tilt(cross_array)
     cal, _ = bayescal.calibrate(sim.recording, a, seed=1, holdout=False)
+    assert cal.diagnostics["direction_density"] == "conditional"
+    bc = cal.diagnostics["bias_check"]
+    assert not bc["checked"] and "conditional" in bc["reason"]
+    assert _z_rms(cal, sim, a.names) < 2.0             # 5.2 under the uniform density
+
+
+def test_mems_tilt_turn_bias_is_found_and_corrected(cross_array):
+    """MEMS noise on a +-30 deg turn, uniform density: unchecked, z offsets sit 4-5 sd off."""
+    import bayescal
+
+    a, sim = _mems_tilt(cross_array)
+    cal, _ = bayescal.calibrate(sim.recording, a, seed=1, holdout=False, direction="uniform")
     bc = cal.diagnostics["bias_check"]
     assert bc["checked"] and bc["significant"] and bc["z_max"] > bc["critical_z"]
     assert any(w.startswith("bias: ") for w in cal.warnings)
-    z = np.concatenate([(np.array(cal.sensors[s]["offset_nT"]["mean"]) - sim.truth.offsets[i])
-                        / np.array(cal.sensors[s]["offset_nT"]["sd"])
-                        for i, s in enumerate(a.names)])
-    assert np.sqrt(np.mean(z**2)) < 2.0               # 5.2 without the correction
+    assert _z_rms(cal, sim, a.names) < 2.0             # 5.2 without the correction
