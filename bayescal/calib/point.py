@@ -8,7 +8,7 @@ offset ranges over the prior's width, and the in-plane parameters follow it
 along a curve that keeps every draw's total field right. The mean of a
 curve is not on it. Its calibrated total field can then be several times
 worse than any draw's (seen on a one-sensor turn about z: 536 nT at the mean
-against about 148 nT per draw).
+against about 171 nT per draw).
 
 :func:`ridge_point` checks that every time. When the mean's total-field
 residual is more than ``tol`` times a typical draw's for some sensor, the
@@ -113,8 +113,10 @@ def choose_point(readings, F, offsets, matrices, values, log_prob, tensor_op=Non
     offsets, matrices : ndarray (S, 3), (S, 3, 3)
         The posterior mean calibration.
     values : dict of str to ndarray
-        The posterior draws: ``offset_nT`` (D, S, 3), ``matrix`` (D, S, 3, 3) and
-        ``tmi_rms_nT`` (D, S), each draw's residual.
+        The posterior draws: ``offset_nT`` (D, S, 3), ``matrix`` (D, S, 3, 3) and,
+        with ``field_free``, ``field_total_nT`` (D,). The draws' residuals are
+        taken here, on the same readings as the mean's (at most 64 draws and
+        4000 epochs), so the comparison is like for like.
     log_prob : ndarray or None
         The draws' log densities, in the order of ``values`` (any shape of D entries).
     tensor_op : callable, optional
@@ -140,20 +142,39 @@ def choose_point(readings, F, offsets, matrices, values, log_prob, tensor_op=Non
     from bayescal.calib.twostage import residuals
 
     res = residuals(readings, offsets, matrices, F, tensor_op=tensor_op)
-    if "tmi_rms_nT" not in values:
-        return PointChoice(None, res["tmi_rms_nT"]["calibrated"], res["tmi_rms_nT"]["calibrated"],
-                           0), offsets, matrices, res, None
-    choice = ridge_point(res["tmi_rms_nT"]["calibrated"], values["tmi_rms_nT"], log_prob)
+    was = res["tmi_rms_nT"]["calibrated"]
+    if "offset_nT" not in values or "matrix" not in values:
+        return PointChoice(None, was, was, 0), offsets, matrices, res, None
+    Fd = np.asarray(values.get("field_total_nT", np.zeros(0)), float).reshape(-1)
+    D = len(values["offset_nT"])
+    field_free = field_free and len(Fd) == D
+    F = np.broadcast_to(np.asarray(F, float), (len(readings),))
+
+    def draw_F(k):
+        return F if not field_free else F + (Fd[k] - float(np.mean(Fd)))
+
+    # the draws' residuals the same way as the mean's (each at its own field), on at most
+    # 64 draws and 4000 epochs: the like-for-like comparison the choice rests on
+    ep = np.unique(np.linspace(0, len(readings) - 1, min(len(readings), 4000)).astype(int))
+    ks = np.unique(np.linspace(0, D - 1, min(D, 64)).astype(int))
+    sub = readings[ep]
+    mean_sub = residuals(sub, offsets, matrices, F[ep])["tmi_rms_nT"]["calibrated"]
+    draw_sub = np.array([residuals(sub, values["offset_nT"][k], values["matrix"][k],
+                                   draw_F(k)[ep])["tmi_rms_nT"]["calibrated"] for k in ks])
+    lp = None if log_prob is None else np.asarray(log_prob, float).reshape(-1)
+    choice = ridge_point(mean_sub, draw_sub, None)
     if choice.index is None:
         return choice, offsets, matrices, res, None
-    k = choice.index
+    if lp is not None and len(lp) == D and np.any(np.isfinite(lp)):
+        k = int(np.nanargmax(np.where(np.isfinite(lp), lp, -np.inf)))
+    else:
+        k = int(ks[choice.index])
+    choice.index = k
     off_k = np.asarray(values["offset_nT"][k], float)
     M_k = np.asarray(values["matrix"][k], float)
-    Fd = np.asarray(values.get("field_total_nT", np.zeros(0)), float).reshape(-1)
-    field = float(Fd[k]) if field_free and len(Fd) > k else None
-    F_k = F if field is None else np.asarray(F, float) + (field - float(np.mean(Fd)))
-    res_k = residuals(readings, off_k, M_k, F_k, tensor_op=tensor_op)
-    got, was = res_k["tmi_rms_nT"]["calibrated"], res["tmi_rms_nT"]["calibrated"]
+    field = float(Fd[k]) if field_free else None
+    res_k = residuals(readings, off_k, M_k, draw_F(k), tensor_op=tensor_op)
+    got = res_k["tmi_rms_nT"]["calibrated"]
     if not np.all(np.isfinite(got)) or np.sum(got) >= np.sum(was):
         # the draw is no better where it counts: keep the mean (and say it was checked)
         return PointChoice(None, choice.mean_rms_nT, choice.draw_rms_nT, choice.worst), \
