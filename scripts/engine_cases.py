@@ -61,13 +61,16 @@ def score(cal, truth, kinds=("offset_nT", "matrix")):
 def heldout(arr, sim, cal, opts, n=2000):
     """Total-field rms (nT) on a fresh recording of the same kind: calibration, true calibration.
 
-    Each against its own field: the calibration's posterior mean, the truth's true value.
+    Each against its own field: the calibration's (the posterior mean, or the point
+    calibration's own when that is a draw, ``diagnostics["point_estimate"]``), the
+    truth's true value.
     """
     o = {k: v for k, v in opts.items() if k not in ("n", "ranges")}
     fresh = simulate(arr, n=n, seed=9999, errors=sim.errors, **o)
     x = fresh.recording.stacked(arr.names)
     F_true = arr.field.total()
-    F_est = cal.field_total["mean"]
+    F_est = (cal.diagnostics.get("point_estimate") or {}).get("field_total_nT",
+                                                              cal.field_total["mean"])
     b, bt = cal.correct(x), sim.truth.correct(x)
     return (float(np.sqrt(np.mean((np.linalg.norm(b, axis=2) - F_est) ** 2))),
             float(np.sqrt(np.mean((np.linalg.norm(bt, axis=2) - F_true) ** 2))))
