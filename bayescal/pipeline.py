@@ -555,7 +555,7 @@ def _calibrate(recording, array, method="bayes", seed=0, progress=False, models=
             x_res, F_mod, cal.offsets, cal.matrices, values, log_prob, tensor_op=op,
             field_free=fsrc != "F_ref")
         rms_pt = res["tmi_rms_nT"]["calibrated"]
-        diag["point_estimate"] = pt.as_dict(names, rms_pt, f_pt)
+        diag["point_estimate"] = pt.as_dict(names, rms_pt, f_pt, cal.offsets, cal.matrices)
         if pt.index is not None:
             warns.append(point_warning(names[pt.worst], pt, rms_pt, f_pt))
     else:

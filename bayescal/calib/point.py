@@ -49,8 +49,13 @@ class PointChoice:
     draw_rms_nT: np.ndarray
     worst: int
 
-    def as_dict(self, names, chosen_rms=None, field=None):
-        """The choice for ``calibration.json`` diagnostics (``point_estimate``)."""
+    def as_dict(self, names, chosen_rms=None, field=None, offsets=None, matrices=None):
+        """The choice for ``calibration.json`` diagnostics (``point_estimate``).
+
+        For a draw, its ``offset_nT`` and ``matrix`` per sensor (given as ``offsets``
+        (S, 3) and ``matrices`` (S, 3, 3)): the calibration file's sensor means are
+        the posterior's, and its reader takes the point from here.
+        """
         out = {"kind": "posterior mean" if self.index is None else "highest-density draw",
                "tolerance": TOL,
                "mean_tmi_rms_nT": dict(zip(names, map(float, self.mean_rms_nT), strict=True)),
@@ -62,6 +67,11 @@ class PointChoice:
                 out["chosen_tmi_rms_nT"] = dict(zip(names, map(float, chosen_rms), strict=True))
             if field is not None:
                 out["field_total_nT"] = float(field)
+            if offsets is not None and matrices is not None:
+                out["offset_nT"] = {s: np.asarray(o, float).tolist()
+                                    for s, o in zip(names, offsets, strict=True)}
+                out["matrix"] = {s: np.asarray(m, float).tolist()
+                                 for s, m in zip(names, matrices, strict=True)}
         return out
 
 
@@ -189,5 +199,6 @@ def point_warning(name, choice, chosen_rms, field=None):
     return (f"point: the posterior mean calibration is off the posterior's curved ridge "
             f"({name}: total-field residual {choice.mean_rms_nT[i]:.3g} nT at the mean against "
             f"{choice.draw_rms_nT[i]:.3g} nT for a typical draw): the calibration's offsets and "
-            f"matrices are its highest-density draw ({chosen_rms[i]:.3g} nT{at}); the "
-            "parameter summaries and intervals are the posterior's")
+            f"matrices are its highest-density draw ({chosen_rms[i]:.3g} nT{at}), in "
+            "calibration.json's diagnostics.point_estimate, which apply and export use; the "
+            "sensors' means, sds and intervals are the posterior's")

@@ -156,6 +156,19 @@ def read_calibration(path):
                 raise InputError(f"sensor {s!r} {q} mean must be finite numbers", path)
     offsets = np.array([quant[s]["offset_nT"]["mean"] for s in names])
     matrices = np.array([quant[s]["matrix"]["mean"] for s in names])
+    diag = doc.get("diagnostics")
+    point = diag.get("point_estimate") if isinstance(diag, dict) else None
+    if isinstance(point, dict) and "offset_nT" in point:
+        # the point calibration is a posterior draw, not the mean (bayescal/calib/point.py)
+        where = "diagnostics.point_estimate"
+        po, pm = point.get("offset_nT"), point.get("matrix")
+        if not (isinstance(po, dict) and isinstance(pm, dict)
+                and set(po) == set(names) and set(pm) == set(names)):
+            raise InputError(f"{where} must give offset_nT and matrix for every sensor", path)
+        offsets = np.array([_arr(po[s], (3,), f"{where}.offset_nT.{s}", path) for s in names])
+        matrices = np.array([_arr(pm[s], (3, 3), f"{where}.matrix.{s}", path) for s in names])
+        if not (np.isfinite(offsets).all() and np.isfinite(matrices).all()):
+            raise InputError(f"{where} offsets and matrices must be finite numbers", path)
     for s, m in zip(names, matrices, strict=True):
         sv = np.linalg.svd(m, compute_uv=False)
         if not sv[0] > 0 or sv[-1] < MIN_CONDITION * sv[0]:

@@ -25,8 +25,7 @@ DASH = "–"
 METHODS = {"bayes": "Bayesian joint posterior of the whole array (emcee, ArviZ diagnostics)",
            "ls": "least squares, the seed paper's two stages (ellipsoid fit, then Procrustes)",
            "truth": "simulated truth (no estimate)"}
-PATH_TEXT = {"psis": "a Gaussian of the exact posterior, checked and reweighted by PSIS",
-             "mcmc": "emcee on the exact posterior"}
+PATH_TEXT = {"psis": "a Gaussian checked by PSIS", "mcmc": "emcee on the exact posterior"}
 QUANTITY_ROWS = (  # key, label, components, format
     ("offset_nT", "offset (nT)", "xyz", "{:.2f}"),
     ("scale", "scale factor k", "xyz", "{:.6f}"),
@@ -135,7 +134,7 @@ def method_text(cal):
     if d.get("posterior_path") == "psis" and d.get("psis_khat") is not None:
         how += f" (k-hat {d['psis_khat']:.2f})"
     what = "the sensor" if len(cal.names) == 1 else "the whole array"
-    return f"Bayesian joint posterior of {what} ({how}; ArviZ diagnostics)"
+    return f"Bayesian joint posterior of {what} ({how})"
 
 
 def summary_page(doc, cal, draws, date, recording, array, notes=(), table=None):

@@ -47,6 +47,24 @@ def test_round_trip_exact(tmp_path):
     assert not list(tmp_path.glob("*.tmp"))
 
 
+def test_a_point_calibration_that_is_a_draw_is_read_back(tmp_path):
+    """The sensors' means stay the posterior's; the point (calib/point.py) is the correction."""
+    cal = _cal()
+    rng = np.random.default_rng(5)
+    po = cal.offsets + rng.normal(0, 50, cal.offsets.shape)
+    pm = cal.matrices + rng.normal(0, 1e-3, cal.matrices.shape)
+    cal.diagnostics = {**cal.diagnostics, "point_estimate": {
+        "kind": "highest-density draw", "draw": 7,
+        "offset_nT": {s: po[i].tolist() for i, s in enumerate(cal.names)},
+        "matrix": {s: pm[i].tolist() for i, s in enumerate(cal.names)}}}
+    write_calibration(cal, tmp_path / "c.json")
+    back = read_calibration(tmp_path / "c.json")
+    assert np.array_equal(back.offsets, po) and np.array_equal(back.matrices, pm)
+    assert np.array_equal(back.sensors["s1"]["offset_nT"]["mean"], cal.offsets[0])
+    x = rng.normal(0, 30000, (5, 2, 3))
+    assert np.allclose(back.correct(x), np.einsum("sij,nsj->nsi", pm, x - po[None]))
+
+
 def test_folder_and_summaries_with_hdi(tmp_path):
     cal = _cal()
     s = cal.sensors["s1"]
@@ -89,6 +107,11 @@ def test_bad_json_names_line_and_column(tmp_path):
     (lambda d: d["sensors"]["s1"].update(position_m=[1, 2]), "position_m has shape"),
     (lambda d: d["sensors"]["s1"]["offset_nT"].update(hdi90=[1, 2, 3]), "hdi90 has shape"),
     (lambda d: d.update(warnings="oops"), "warnings must be a list"),
+    (lambda d: d["diagnostics"].update(point_estimate={"offset_nT": {"s1": [0, 0, 0]}}),
+     "point_estimate must give offset_nT and matrix for every sensor"),
+    (lambda d: d["diagnostics"].update(point_estimate={
+        "offset_nT": {"s1": [0, 0, None], "s2": [0, 0, 0]},
+        "matrix": {"s1": np.eye(3).tolist(), "s2": np.eye(3).tolist()}}), "must be finite"),
 ])
 def test_bad_documents(tmp_path, change, words):
     doc = _doc(tmp_path)

@@ -100,7 +100,7 @@ def test_bayes_report(bayes_pdf, good):
     assert "CONVERGED" in pages[0] and "NOT CONVERGED" not in pages[0]
     # the method line names the path the draws came from, not always emcee
     path = cal.diagnostics["posterior_path"]
-    want = {"psis": "checked and reweighted by PSIS", "mcmc": "emcee on the exact posterior"}
+    want = {"psis": "Gaussian checked by PSIS", "mcmc": "emcee on the exact posterior"}
     assert want[path] in " ".join(pages[0].split()), pages[0]
     assert want[{"psis": "mcmc", "mcmc": "psis"}[path]] not in " ".join(pages[0].split())
     # page 1's R-hat is the worst over the sampled parameters and the convergence table
