@@ -106,16 +106,29 @@ def spread_values(values, shifts, rng):
     -------
     dict of str to ndarray
         A copy, ``offset_nT`` and ``matrix`` moved and the derived quantities
-        (scale, non-orthogonality, misalignment) recomputed.
+        (scale, non-orthogonality, misalignment) recomputed. Every moved matrix keeps
+        det > 0 (a shift that would leave the support is swapped for another).
     """
     out = dict(values)
     D = len(values["offset_nT"])
     k = np.resize(np.arange(len(shifts)), D)
     rng.shuffle(k)
-    dO = np.stack([s[0] for s in shifts])[k]
-    dM = np.stack([s[1] for s in shifts])[k]
+    M = np.asarray(values["matrix"], float)
+    sO = np.stack([s[0] for s in shifts])
+    sM = np.stack([s[1] for s in shifts])
+    # the support: a shift that would leave some matrix with det <= 0 (an undetermined
+    # column, e.g. a planar turn's) is replaced by one of the draw's shifts that keeps every
+    # det > 0, chosen at random; a draw with none stays unshifted
+    with np.errstate(all="ignore"):
+        inside = np.all(np.linalg.det(M[:, None] + sM[None]) > 0, axis=2)   # (D, K)
+    bad = ~inside[np.arange(D), k]
+    for j in np.flatnonzero(bad):
+        ok = np.flatnonzero(inside[j])
+        k[j] = rng.choice(ok) if len(ok) else -1
+    dO = np.where((k >= 0)[:, None, None], sO[k], 0.0)
+    dM = np.where((k >= 0)[:, None, None, None], sM[k], 0.0)
     out["offset_nT"] = np.asarray(values["offset_nT"], float) + dO
-    out["matrix"] = np.asarray(values["matrix"], float) + dM
+    out["matrix"] = M + dM
     out.update(derived_quantities(out["matrix"]))
     return out
 

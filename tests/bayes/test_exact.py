@@ -211,3 +211,32 @@ def test_raw_axis_noise_moments_equal_epoch_by_epoch(cross, attitudes, drift):
     M = np.array([1.01, 0.98, 1.03, 0.99])[:, None, None] * R
     tc = raw.pack(s.truth.offsets, M, s.truth.noise, cross.field.total())
     np.testing.assert_allclose(raw.log_prob_naive(tc), cal.log_prob_naive(tc), rtol=1e-10)
+
+
+@pytest.mark.parametrize("frame", ["raw", "calibrated"])
+def test_planar_non_positive_determinant_is_outside_the_support(cross, frame):
+    """A planar model's point with det M_i < 0, = 0 or non-finite has log density -inf (exact
+    from moments, per epoch, and in ridge coordinates), never an exception."""
+    from bayescal.bayes.ridge import RidgeModel
+    s, raw, cal, th0 = _raw_frame_model(cross, "planar", 0.0)
+    model = raw if frame == "raw" else cal
+    assert model.planar and np.isfinite(model.log_prob(th0))
+    o = next(i for i in range(len(cross.names)) if i != cross.ref_index)
+    bad = []
+    for M_o in (s.truth.matrices[o] @ np.diag([1.0, 1.0, -1.0]),   # a reflection: det < 0
+                np.diag([1.0, 1.0, 0.0]),                          # singular
+                np.full((3, 3), np.nan)):                           # non-finite
+        M = s.truth.matrices.copy()
+        M[o] = M_o
+        bad.append(model.pack(s.truth.offsets, M, s.truth.noise, cross.field.total()))
+    bad = np.array(bad)
+    bad[2] = th0
+    bad[2, model.layout.matrix[o]] = np.nan
+    lp = model.log_prob(bad)
+    assert lp.shape == (3,) and np.all(lp == -np.inf)
+    assert np.all(model.log_prob_naive(bad) == -np.inf)
+    assert model.log_prob(bad[0]) == -np.inf
+    ridge = RidgeModel(model, th0)
+    z = ridge.from_exact(bad[:2])
+    assert np.all(ridge.log_prob(z) == -np.inf)
+    assert np.isfinite(ridge.log_prob(ridge.from_exact(th0[None]))[0])

@@ -46,3 +46,27 @@ def test_spread_values_moves_draws_evenly_and_recomputes_the_derived():
     assert "scale" in out and out["scale"].shape == (D, S, 3)
     assert out["noise_nT"] is vals["noise_nT"]
 
+
+
+def test_spread_values_keep_every_matrix_inside_the_support():
+    """A shift that would give a draw det M <= 0 (a planar turn's undetermined column) is
+    swapped for one that keeps det > 0; a draw with none stays as it was, never a crash."""
+    rng = np.random.default_rng(2)
+    D, S = 200, 2
+    M = np.tile(np.eye(3), (D, S, 1, 1))
+    M[:, 1, 2, 2] = np.linspace(0.1, 2.0, D)          # sensor 1's z scale, wide
+    vals = {"offset_nT": np.zeros((D, S, 3)), "matrix": M, "noise_nT": np.ones((D, S))}
+    flip = np.zeros((S, 3, 3))
+    flip[1, 2, 2] = -1.0                               # det < 0 where M_zz < 1
+    shifts = [(np.zeros((S, 3)), np.zeros((S, 3, 3))), (np.ones((S, 3)), flip),
+              (np.full((S, 3), 2.0), np.zeros((S, 3, 3)))]
+    out = spread_values(vals, shifts, rng)
+    assert np.all(np.linalg.det(out["matrix"]) > 0)
+    low = M[:, 1, 2, 2] < 1.0
+    dz = out["matrix"][:, 1, 2, 2] - M[:, 1, 2, 2]
+    assert np.all(dz[low] == 0.0) and np.any(dz[~low] == -1.0)      # the flip only where safe
+    assert set(np.unique(out["offset_nT"][low])) <= {0.0, 2.0}
+    assert np.all(np.isfinite(out["misalignment_deg"]))
+    # every shift leaves the support: the draw is kept unshifted
+    out = spread_values(vals, [(np.ones((S, 3)), flip - np.eye(3) * 5)], rng)
+    assert np.all(out["matrix"] == M) and np.all(out["offset_nT"] == 0.0)
