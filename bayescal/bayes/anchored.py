@@ -31,7 +31,7 @@ def with_direction(exact, direction, anchor=None, centre=None):
     return ExactModel(exact._x, exact._F, exact.ref, c, exact.free_field, exact.field_prior,
                       exact.priors, epoch_weights=exact.epoch_weights,
                       planar_normal=exact.normal if exact.planar else None,
-                      direction=direction, anchor=anchor)
+                      direction=direction, anchor=anchor, noise_frame=exact.noise_frame)
 
 
 def anchored_fit(model, exact, imp, phi_map, anchors=2):

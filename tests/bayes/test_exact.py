@@ -240,3 +240,13 @@ def test_planar_non_positive_determinant_is_outside_the_support(cross, frame):
     z = ridge.from_exact(bad[:2])
     assert np.all(ridge.log_prob(z) == -np.inf)
     assert np.isfinite(ridge.log_prob(ridge.from_exact(th0[None]))[0])
+
+
+def test_with_direction_keeps_the_noise_frame(cross):
+    """The anchored fit's copies of a model (another direction density) keep its noise frame."""
+    from bayescal.bayes.anchored import with_direction
+    s, raw, cal, th0 = _raw_frame_model(cross, "planar", 0.0)
+    for m in (raw, cal):
+        c = with_direction(m, "uniform")
+        assert c.noise_frame == m.noise_frame
+        np.testing.assert_allclose(c.log_prob(th0), m.log_prob(th0), rtol=1e-9)
