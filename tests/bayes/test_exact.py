@@ -245,7 +245,7 @@ def test_planar_non_positive_determinant_is_outside_the_support(cross, frame):
 def test_with_direction_keeps_the_noise_frame(cross):
     """The anchored fit's copies of a model (another direction density) keep its noise frame."""
     from bayescal.bayes.anchored import with_direction
-    s, raw, cal, th0 = _raw_frame_model(cross, "planar", 0.0)
+    _, raw, cal, th0 = _raw_frame_model(cross, "planar", 0.0)
     for m in (raw, cal):
         c = with_direction(m, "uniform")
         assert c.noise_frame == m.noise_frame
