@@ -132,7 +132,7 @@ def method_text(cal):
     if how is None:
         return METHODS["bayes"]
     if d.get("posterior_path") == "psis" and d.get("psis_khat") is not None:
-        how += f" (k-hat {d['psis_khat']:.2f})"
+        how += f", k-hat {d['psis_khat']:.2f}"
     what = "the sensor" if len(cal.names) == 1 else "the whole array"
     return f"Bayesian joint posterior of {what} ({how})"
 
