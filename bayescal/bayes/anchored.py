@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from bayescal.bayes.exact import ExactModel
 from bayescal.bayes.ridge import RidgeModel, fit
 from bayescal.bayes.ridgepath import _exact_cov, ridge_start_fit
 
@@ -26,12 +25,12 @@ __all__ = ["anchored_fit", "with_direction"]
 
 
 def with_direction(exact, direction, anchor=None, centre=None):
-    """The same posterior with another direction density (and anchor, and moments' centre)."""
+    """The same posterior with another direction density (and anchor, and moments' centre).
+
+    The anchor defaults to the centre, as :class:`~bayescal.bayes.exact.ExactModel` takes it.
+    """
     c = (exact.Oc, exact.Mc) if centre is None else centre
-    return ExactModel(exact._x, exact._F, exact.ref, c, exact.free_field, exact.field_prior,
-                      exact.priors, epoch_weights=exact.epoch_weights,
-                      planar_normal=exact.normal if exact.planar else None,
-                      direction=direction, anchor=anchor, noise_frame=exact.noise_frame)
+    return exact.replaced(centre=c, direction=direction, anchor=c if anchor is None else anchor)
 
 
 def anchored_fit(model, exact, imp, phi_map, anchors=2):
@@ -48,7 +47,7 @@ def anchored_fit(model, exact, imp, phi_map, anchors=2):
     rf = ridge_start_fit(with_direction(model, "uniform"), with_direction(exact, "uniform"),
                          imp, phi_map)
     for _ in range(anchors):
-        mode = rf.ridge.to_exact(rf.theta(rf.z_mode[None]))[0][0]
+        mode = rf.exact_mode()
         o, M, _, _ = rf.ridge.exact.unpack(mode[None])
         if not (np.all(np.isfinite(o)) and np.all(np.isfinite(M))):
             break

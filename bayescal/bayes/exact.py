@@ -183,13 +183,23 @@ class ExactModel(CentredModel):
         self._f = f
 
     # ----------------------------------------------------------------- geometry
+    def replaced(self, centre=None, direction=None, anchor=None):
+        """The same data and priors with another moments' centre, direction density or anchor.
+
+        The one place a model is rebuilt from another, so every other setting
+        (planar normal, epoch weights, noise frame) is carried over.
+        """
+        return ExactModel(self._x, self._F, self.ref, (self.Oc, self.Mc) if centre is None
+                          else centre, self.free_field, self.field_prior, self.priors,
+                          epoch_weights=self.epoch_weights,
+                          planar_normal=self.normal if self.planar else None,
+                          direction=self.direction if direction is None else direction,
+                          anchor=self.anchor if anchor is None else anchor,
+                          noise_frame=self.noise_frame)
+
     def recentred(self, offsets, matrices):
         """The same posterior with its moments about another centre (rounding only changes)."""
-        return ExactModel(self._x, self._F, self.ref, (offsets, matrices), self.free_field,
-                          self.field_prior, self.priors, epoch_weights=self.epoch_weights,
-                          planar_normal=self.normal if self.planar else None,
-                          direction=self.direction, anchor=self.anchor,
-                          noise_frame=self.noise_frame)
+        return self.replaced(centre=(offsets, matrices))
 
     # ----------------------------------------------------------------- parameters
     def unpack(self, theta):

@@ -359,6 +359,10 @@ class RidgeFit:
         """The ridge posterior at whitened points (W,) (the basis' Jacobian is constant)."""
         return self.ridge.log_prob(self.theta(z))
 
+    def exact_mode(self):
+        """The mode in the exact model's coordinates (ndim,)."""
+        return self.ridge.to_exact(self.theta(self.z_mode[None]))[0][0]
+
     def z_of(self, theta):
         """Whitened coordinates of ridge coordinates theta' (W, n)."""
         return np.linalg.solve(self.basis, (np.atleast_2d(theta) - self.origin).T).T

@@ -69,12 +69,12 @@ def ridge_start_fit(model, exact, imp, phi_map, rounds=10):
         for _ in range(rounds):
             # again with the moments about the mode (the Hessian's rounding is the mode's),
             # until the mode stops moving
-            mode = rf.ridge.to_exact(rf.theta(rf.z_mode[None]))[0]
-            o, Mb, _, _ = model.unpack(mode)
+            mode = rf.exact_mode()
+            o, Mb, _, _ = model.unpack(mode[None])
             if not (np.all(np.isfinite(o)) and np.all(np.isfinite(Mb))):
                 break
             model = model.recentred(o[0], Mb[0])
-            rf2 = fit(RidgeModel(model, mode[0]), mode[0], _exact_cov(rf))
+            rf2 = fit(RidgeModel(model, mode), mode, _exact_cov(rf))
             lp2 = rf2.log_prob(rf2.z_mode[None])[0]
             if not np.isfinite(lp2):
                 break
@@ -175,7 +175,7 @@ def _polished(model, rf):
     """
     from scipy.optimize import minimize_scalar
 
-    mode = rf.ridge.to_exact(rf.theta(rf.z_mode[None]))[0][0]
+    mode = rf.exact_mode()
     lp = model.log_prob(mode[None])[0]
 
     def neg(lh):
@@ -191,7 +191,7 @@ def _polished(model, rf):
     o, Mb, _, _ = model.unpack(start[None])
     m2 = model.recentred(o[0], Mb[0])
     rf2 = fit(RidgeModel(m2, start), start, _exact_cov(rf))
-    lp2 = model.log_prob(rf2.ridge.to_exact(rf2.theta(rf2.z_mode[None]))[0])[0]
+    lp2 = model.log_prob(rf2.exact_mode()[None])[0]
     return rf2 if np.isfinite(lp2) and lp2 > lp else rf
 
 

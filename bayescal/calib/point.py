@@ -101,13 +101,19 @@ def ridge_point(mean_rms, draw_rms, log_prob, tol=TOL):
     worst = int(np.nanargmax(ratio)) if np.any(np.isfinite(ratio)) else 0
     if not np.all(np.isfinite(mean_rms)) or not np.any(ratio > tol):
         return PointChoice(None, mean_rms, med, worst)
-    lp = None if log_prob is None else np.asarray(log_prob, float).reshape(-1)
-    if lp is not None and len(lp) == len(draw_rms) and np.any(np.isfinite(lp)):
-        k = int(np.nanargmax(np.where(np.isfinite(lp), lp, -np.inf)))
-    else:   # no densities: the draw whose total residual is the median
+    k = _highest_density(log_prob, len(draw_rms))
+    if k is None:   # no densities: the draw whose total residual is the median
         tot = np.nansum(draw_rms / np.where(med > 0, med, 1.0), axis=1)
         k = int(np.argsort(tot)[len(tot) // 2])
     return PointChoice(k, mean_rms, med, worst)
+
+
+def _highest_density(log_prob, D):
+    """The index of the draw of highest finite log density, or None (none, or not D of them)."""
+    lp = None if log_prob is None else np.asarray(log_prob, float).reshape(-1)
+    if lp is None or len(lp) != D or not np.any(np.isfinite(lp)):
+        return None
+    return int(np.argmax(np.where(np.isfinite(lp), lp, -np.inf)))
 
 
 def choose_point(readings, F, offsets, matrices, values, log_prob, tensor_op=None,
@@ -168,18 +174,15 @@ def choose_point(readings, F, offsets, matrices, values, log_prob, tensor_op=Non
     ep = np.unique(np.linspace(0, len(readings) - 1, min(len(readings), 4000)).astype(int))
     ks = np.unique(np.linspace(0, D - 1, min(D, 64)).astype(int))
     sub = readings[ep]
-    mean_sub = residuals(sub, offsets, matrices, F[ep])["tmi_rms_nT"]["calibrated"]
+    mean_sub = was if len(ep) == len(readings) else residuals(
+        sub, offsets, matrices, F[ep])["tmi_rms_nT"]["calibrated"]
     draw_sub = np.array([residuals(sub, values["offset_nT"][k], values["matrix"][k],
                                    draw_F(k)[ep])["tmi_rms_nT"]["calibrated"] for k in ks])
-    lp = None if log_prob is None else np.asarray(log_prob, float).reshape(-1)
     choice = ridge_point(mean_sub, draw_sub, None)
     if choice.index is None:
         return choice, offsets, matrices, res, None
-    if lp is not None and len(lp) == D and np.any(np.isfinite(lp)):
-        k = int(np.nanargmax(np.where(np.isfinite(lp), lp, -np.inf)))
-    else:
-        k = int(ks[choice.index])
-    choice.index = k
+    k = _highest_density(log_prob, D)
+    choice.index = k = int(ks[choice.index]) if k is None else k
     off_k = np.asarray(values["offset_nT"][k], float)
     M_k = np.asarray(values["matrix"][k], float)
     field = float(Fd[k]) if field_free else None
