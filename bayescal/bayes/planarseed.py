@@ -26,6 +26,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import least_squares
 
+from bayescal.calib.geometry import split_rotation_upper
+
 __all__ = ["circle_coordinates", "planar_family", "planar_map_seed", "seed_at"]
 
 
@@ -147,10 +149,7 @@ def seed_at(fam, beta, F, g=None):
 
 def _upper_frame(M, ref):
     """Matrices turned by the one rotation that makes the reference's upper triangular."""
-    Q, R = np.linalg.qr(M[ref])
-    s = np.sign(np.diag(R))
-    s[s == 0] = 1.0
-    Q = Q * s[None, :]
+    Q, _ = split_rotation_upper(M[ref])
     return np.einsum("ba,sbc->sac", Q, M)
 
 
