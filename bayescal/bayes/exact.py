@@ -156,6 +156,13 @@ class ExactModel(CentredModel):
         self.direction = direction if not self.planar else "uniform"
         self.anchor = (self.Oc, self.Mc) if anchor is None else anchor
         us = []
+        if self.planar:
+            # the centre's axis a0 and axial field b0: the planar terms are taken about them
+            # (see _planar_centre), so no O(1) quantities cancel in the moments' forms
+            self._a0 = self.axis(self.Mc[None])[0]
+            xbar = w @ x[:, ref] / w.sum()
+            self._b0 = float(self._a0 @ (self.Mc[ref] @ (xbar - self.Oc[ref]))) / self.F0
+            sA, vA = 0.0, np.zeros(d)
         for c0 in range(0, N, chunk):
             sl = slice(c0, c0 + chunk)
             xr, u = self._u(x[sl])
@@ -173,8 +180,15 @@ class ExactModel(CentredModel):
                 psi[:, 1] = np.sum(xr**2, axis=1) - f[sl] ** 2
                 q = ww / (4.0 * f[sl] ** 2)
             psi[:, 2:] = u[:, self._iu[0]] * u[:, self._iu[1]]
+            if self.planar:
+                A = xr @ self._a0 - self._b0          # the axial residual at the centre
+                psi[:, 1] -= A * (A + 2.0 * self._b0)   # |xr|^2 - (a0.xr)^2 + b0^2 - f^2
+                sA += float(ww @ A**2)
+                vA += (A * ww) @ u
             Psi += (psi * q[:, None]).T @ psi
         self.Suu, self.Psi = Suu, Psi
+        if self.planar:
+            self._sA, self._vA = sA, vA
         self.directions = ACGDirections(np.vstack(us), w) if us else None
         if self.direction == "conditional":
             self.directions = ConditionalDirections(x, self.anchor, self.F0, w)
@@ -382,11 +396,17 @@ class ExactModel(CentredModel):
             JG[:, :, :3] += np.eye(3)
             g = np.einsum("wa,wad->wd", a, JG)                     # a . bbar / F0 = g . u
             bb = beta / self.F0
-            ax = (np.einsum("wd,de,we->w", g, self.Suu, g) - 2.0 * bb * (g @ self.Suu[:, -1])
-                  + bb**2 * self.Suu[-1, -1])
-            B -= g[:, :, None] * g[:, None, :]
+            # about the centre (g0 = [a0, 0...], b0): a . bbar / F0 - bb = A_k + h . u_k
+            dg = g.copy()
+            dg[:, :3] -= self._a0
+            h = dg.copy()
+            h[:, -1] -= bb - self._b0
+            ax = self._sA + 2.0 * (h @ self._vA) + np.einsum("wd,de,we->w", h, self.Suu, h)
+            # - (g g^T - g0 g0^T): the psi's second entry holds - (a0 . xr)^2 + b0^2
+            B -= (dg[:, :, None] * g[:, None, :] + g[:, :, None] * dg[:, None, :]
+                  - dg[:, :, None] * dg[:, None, :])
             fh2 = self._fh2(F, beta)
-            c[:, 0] = c[:, 0] + bb**2
+            c[:, 0] = c[:, 0] + (bb - self._b0) * (bb + self._b0)
             f = np.sqrt(fh2)
             fh = f
         c[:, 2:] = B[:, self._iu[0], self._iu[1]] * self._mult

@@ -250,3 +250,80 @@ def test_with_direction_keeps_the_noise_frame(cross):
         c = with_direction(m, "uniform")
         assert c.noise_frame == m.noise_frame
         np.testing.assert_allclose(c.log_prob(th0), m.log_prob(th0), rtol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def ring_planar(request):
+    """A planar turn of the 8-sensor ring, 3000 epochs, fluxgate errors and ~1 nT noise."""
+    from bayescal.bayes.ridge import planar_normal
+    array = read_array(request.config.rootpath / "data" / "ring8.toml")
+    rng = np.random.default_rng(11)
+    S = len(array.names)
+    errors = draw_errors(S, array.ref_index, "fluxgate", noise_nT=None, rng=rng,
+                         ranges="fluxgate")
+    s = simulate(array, n=3000, noise_nT=[e.noise_nT for e in errors], attitudes="planar",
+                 seed=12, errors=errors)
+    x = s.recording.stacked(array.names)
+    F = np.full(len(x), array.field.total())
+    normal = planar_normal(x, array.ref_index, np.ones(len(x)))
+    assert normal is not None
+    return array, s, x, F, normal
+
+
+def test_planar_moments_do_not_round(ring_planar):
+    """The planar terms are taken about the centre's axis and axial field: at 3000 epochs of
+    ~1 nT noise in 50,000 nT the log density does not move by more than 1e-4 under
+    relative changes of 1e-13 (it moved by ~0.01 when O(1) quantities cancelled in the
+    moments' quadratic forms; a finite-difference Hessian then lost every direction the
+    prior alone sets), and it is still the per-epoch density."""
+    array, s, x, F, normal = ring_planar
+    t = s.truth
+    pri = [priors_for("fluxgate")] * len(array.names)
+    ex = ExactModel(x, F, array.ref_index, (t.offsets + 20.0, t.matrices * 1.001), True,
+                    (array.field.total(), array.field.sd_nT), pri, planar_normal=normal)
+    th0 = ex.pack(t.offsets, t.matrices, t.noise, array.field.total())
+    rng = np.random.default_rng(3)
+    tiny = th0 * (1.0 + 1e-13 * rng.standard_normal((40, ex.ndim)))
+    assert np.std(ex.log_prob(tiny)) < 1e-4
+    th = th0 + rng.standard_normal((4, ex.ndim)) * 1e-4 * np.maximum(1.0, np.abs(th0))
+    np.testing.assert_allclose(ex.log_prob(th), ex.log_prob_naive(th), rtol=1e-10)
+
+
+def test_planar_fit_holds_the_scale_symmetry_width(ring_planar, monkeypatch):
+    """The engine's ridge fit on the planar ring: its Laplace covariance along the turn's exact
+    scale symmetry (only the priors set it) has the exact posterior's curvature there within
+    a factor 2 (it was 30,000x too confident), and the truth lies within the fit's typical
+    distances (it was 3,800 whitened units away)."""
+    import bayescal.bayes.engine as E
+    from bayescal.bayes.ridgepath import along_scale_symmetry
+
+    array, s, x, F, normal = ring_planar
+    cap = {}
+    inner = E.anchored_fit
+
+    class Stop(Exception):
+        pass
+
+    def capture(*a):
+        cap["rf"] = inner(*a)
+        raise Stop
+
+    monkeypatch.setattr(E, "anchored_fit", capture)
+    ls = calibrate_ls(x, F, array.ref_index, array.names)
+    with pytest.raises(Stop):
+        sample_posterior(x, F, array, ls, seed=5, path="mcmc")
+    rf = cap["rf"]
+    m = rf.ridge.exact
+    mode = rf.exact_mode()
+    step = 2e-3
+    lp = m.log_prob(np.vstack([along_scale_symmetry(m, mode, v) for v in (-step, 0.0, step)]))
+    c_exact = -(lp[0] + lp[2] - 2 * lp[1]) / step**2
+    zs = rf.z_of(rf.ridge.from_exact(np.vstack([along_scale_symmetry(m, mode, v)
+                                                 for v in (-1e-4, 1e-4)])))
+    u = (zs[1] - zs[0]) / 2e-4
+    c_fit = float(u @ np.linalg.solve(rf.cov_z, u))
+    assert 0.5 < c_fit / c_exact < 2.0
+    t = s.truth
+    th_true = m.pack(t.offsets, t.matrices, t.noise, array.field.total())
+    d = rf.z_of(rf.ridge.from_exact(th_true[None]))[0] - rf.z_mode
+    assert float(d @ np.linalg.solve(rf.cov_z, d)) < 100.0**2
