@@ -297,7 +297,7 @@ def test_planar_fit_holds_the_scale_symmetry_width(ring_planar, monkeypatch):
     import bayescal.bayes.engine as E
     from bayescal.bayes.ridgepath import along_scale_symmetry
 
-    array, s, x, F, normal = ring_planar
+    array, s, x, F, _ = ring_planar
     cap = {}
     inner = E.anchored_fit
 
