@@ -83,8 +83,13 @@ def ridge_start_fit(model, exact, imp, phi_map, rounds=10):
                 break
         if model.planar:
             rf = _polished(model, rf)
+            cands = [rf]
             for r in range(2):   # the second on draws of the first's fit
-                rf = quadratic_refit(rf, np.random.default_rng(len(rf.z_mode) + r))
+                c = quadratic_refit(cands[-1], np.random.default_rng(len(rf.z_mode) + r))
+                if c is not cands[-1]:
+                    cands.append(c)
+            cands += [_rescaled(c) for c in cands]
+            rf = best_by_psis(cands, np.random.default_rng(len(rf.z_mode)))
         if not np.isfinite(rf.log_prob(rf.z_mode[None])[0]):
             raise ValueError("the ridge fit left the support")
     return rf
@@ -135,6 +140,41 @@ def quadratic_refit(rf, rng, max_dim=64):
 
     return dataclasses.replace(rf, z_mode=zm if lp1 >= lp0 else rf.z_mode,
                                cov_z=0.5 * (cov + cov.T))
+
+
+def _rescaled(rf):
+    """The fit with its covariance rescaled along its eigenvectors to the exact curvature."""
+    import dataclasses
+
+    from bayescal.bayes.sampler import _curvature_corrected
+
+    with np.errstate(all="ignore"):
+        cov = _curvature_corrected(rf.log_prob, rf.z_mode, rf.cov_z, rounds=8)
+    return dataclasses.replace(rf, cov_z=0.5 * (cov + cov.T))
+
+
+def best_by_psis(cands, rng, n=1000):
+    """The candidate Laplace fit whose Student-t draws PSIS finds closest to the posterior.
+
+    Each candidate (same mode, other covariances: the finite-difference one, its quadratic
+    refits, each rescaled to the exact curvature along its eigenvectors) is scored by
+    the Pareto k-hat of ``n`` draws (lowest wins; the importance ESS breaks ties). This only
+    chooses the proposal: the engine's own PSIS check of the chosen one, on fresh draws,
+    decides whether it is used.
+    """
+    from bayescal.bayes.ridge import importance
+
+    best, key = cands[0], (np.inf, 0.0)
+    for c in cands:
+        try:
+            with np.errstate(all="ignore"):
+                res, _ = importance(c, n, rng, df=30.0)
+        except (np.linalg.LinAlgError, ValueError):
+            continue
+        k = (round(float(res.khat), 2), -float(res.ess))
+        if np.isfinite(res.khat) and k < key:
+            best, key = c, k
+    return best
 
 
 def along_scale_symmetry(model, theta, log_h):
