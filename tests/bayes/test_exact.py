@@ -192,7 +192,7 @@ def _raw_frame_model(array, attitudes, drift, n=300, seed=4):
 
 
 @pytest.mark.parametrize("attitudes,drift", [("sphere", 0.0), ("sphere", 30.0),
-                                             ("planar", 0.0)])
+                                             ("planar", 0.0), ("planar", 30.0)])
 def test_raw_axis_noise_moments_equal_epoch_by_epoch(cross, attitudes, drift):
     """The raw-axis noise model from moments equals its per-epoch evaluation, and differs
     from the calibrated-frame model on anisotropic matrices; it is that model where every
@@ -203,6 +203,7 @@ def test_raw_axis_noise_moments_equal_epoch_by_epoch(cross, attitudes, drift):
     a, b = raw.log_prob(th), raw.log_prob_naive(th)
     assert np.all(np.isfinite(a))
     np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-6)
+    np.testing.assert_allclose(cal.log_prob(th), cal.log_prob_naive(th), rtol=1e-9, atol=1e-6)
     assert np.max(np.abs(a - cal.log_prob(th))) > 1.0
     # conformal matrices h_i R_i (the reference's upper triangular: h I): the same density
     R = np.linalg.qr(rng.standard_normal((4, 3, 3)))[0]
@@ -292,8 +293,8 @@ def test_planar_moments_do_not_round(ring_planar):
 def test_planar_fit_holds_the_scale_symmetry_width(ring_planar, monkeypatch):
     """The engine's ridge fit on the planar ring: its Laplace covariance along the turn's exact
     scale symmetry (only the priors set it) has the exact posterior's curvature there within
-    a factor 2 (it was 30,000x too confident), and the truth lies within the fit's typical
-    distances (it was 3,800 whitened units away)."""
+    25 % (it was 10^13 times too confident), and the truth lies at a typical Mahalanobis
+    distance of the fit (it was ~1,900)."""
     import bayescal.bayes.engine as E
     from bayescal.bayes.ridgepath import along_scale_symmetry
 
@@ -322,8 +323,9 @@ def test_planar_fit_holds_the_scale_symmetry_width(ring_planar, monkeypatch):
                                                  for v in (-1e-4, 1e-4)])))
     u = (zs[1] - zs[0]) / 2e-4
     c_fit = float(u @ np.linalg.solve(rf.cov_z, u))
-    assert 0.5 < c_fit / c_exact < 2.0
+    assert 0.8 < c_fit / c_exact < 1.25
     t = s.truth
     th_true = m.pack(t.offsets, t.matrices, t.noise, array.field.total())
     d = rf.z_of(rf.ridge.from_exact(th_true[None]))[0] - rf.z_mode
-    assert float(d @ np.linalg.solve(rf.cov_z, d)) < 100.0**2
+    # (chi-square with ~100 degrees of freedom: ~10^2; it was ~1,900^2)
+    assert float(d @ np.linalg.solve(rf.cov_z, d)) < 20.0**2
