@@ -390,6 +390,6 @@ def run_until_converged(log_prob, x_map, cov, names, seed=0, nwalkers=None, chun
         if converged or steps + chunk > max_steps or elapsed > max_seconds:
             break
         # grow the chunk so checks stay a small part of the cost
-        chunk = int(min(max(chunk, steps // 2), 5000))
+        chunk = int(min(max(chunk, steps // 4), 5000))
     bar.close()
     return result
