@@ -163,11 +163,14 @@ class ExactModel(CentredModel):
             xbar = w @ x[:, ref] / w.sum()
             self._b0 = float(self._a0 @ (self.Mc[ref] @ (xbar - self.Oc[ref]))) / self.F0
             sA, vA = 0.0, np.zeros(d)
+        Dn = np.zeros((3, 3))   # the epochs' field directions' scatter (raw-axis noise)
         for c0 in range(0, N, chunk):
             sl = slice(c0, c0 + chunk)
             xr, u = self._u(x[sl])
             ww = w[sl]
             Suu += (u * ww[:, None]).T @ u
+            nh = xr / np.maximum(np.linalg.norm(xr, axis=1, keepdims=True), 1e-300)
+            Dn += (nh * ww[:, None]).T @ nh
             if self.direction == "acg":
                 us.append(u)
             n = len(u)
@@ -187,6 +190,7 @@ class ExactModel(CentredModel):
                 vA += (A * ww) @ u
             Psi += (psi * q[:, None]).T @ psi
         self.Suu, self.Psi = Suu, Psi
+        self._dirs = Dn / max(float(w.sum()), 1e-300)
         if self.planar:
             self._sA, self._vA = sA, vA
         self.directions = ACGDirections(np.vstack(us), w) if us else None
@@ -327,20 +331,22 @@ class ExactModel(CentredModel):
         d23 = np.abs(np.linalg.det(M)) ** (2.0 / 3.0) / s**2
         return d23[..., None, None] * np.einsum("wsba,wsbc->wsac", Mi, Mi)
 
-    @staticmethod
-    def _scalar_precisions(Ptot, a=None):
+    def _scalar_precisions(self, Ptot, a=None):
         """Log det of the mean's precision and the precisions of its radial and axial residuals.
 
         The mean's covariance is ``Sigma = Ptot^-1``; the radial residual's variance, which is
-        ``n_k^T Sigma n_k`` at epoch k, is taken as its mean over the directions: ``tr Sigma / 3``
-        on the sphere, ``(tr Sigma - a^T Sigma a) / 2`` across the axis a of a planar turn
-        (whose axial residual has ``a^T Sigma a`` exactly).
+        ``n_k^T Sigma n_k`` at epoch k, is taken as its mean over the recording's directions:
+        ``tr(Sigma D)`` with ``D = mean_k n_k n_k^T`` of the centre-calibrated reference's
+        directions (``tr Sigma / 3`` on a full sphere; on a tilt it is not: the directions the
+        attitudes never visit do not count), ``(tr Sigma - a^T Sigma a) / 2`` across the axis a
+        of a planar turn (whose axial residual has ``a^T Sigma a`` exactly).
         """
         Sig = np.linalg.inv(Ptot)
         tr = np.einsum("wii->w", Sig)
         ld = np.linalg.slogdet(Ptot)[1]
         if a is None:
-            return ld, 3.0 / tr, 3.0 / tr
+            v = np.einsum("wab,ba->w", Sig, self._dirs)
+            return ld, 1.0 / v, 1.0 / v
         va = np.einsum("wa,wab,wb->w", a, Sig, a)
         return ld, 2.0 / (tr - va), 1.0 / va
 
