@@ -523,8 +523,12 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
     exact = ExactModel(x, F, ref, (off, M), free, fprior, priors, epoch_weights=weights,
                        direction=direction_density(direction, x, off, M, c["sig"]))
     normal = planar_normal(x, ref, weights)
+    # a planar turn's model keeps the calibrated-frame noise: with raw-axis noise the column
+    # along each sensor's plane normal is the prior's alone, and the sampler does not yet
+    # converge there (method.md section 9, "The noise frame")
     model = exact if normal is None else ExactModel(x, F, ref, (off, M), free, fprior, priors,
-                                                    epoch_weights=weights, planar_normal=normal)
+                                                    epoch_weights=weights, planar_normal=normal,
+                                                    noise_frame="calibrated")
     pnames = ([f"log_noise[{s}]" for s in names] + (["field"] if free else [])
               + [f"offset[{s},{a}]" for s in names for a in "xyz"]
               + [f"matrix[{s},{r}{c}]" for s in names for r in "xyz" for c in "xyz"])

@@ -110,7 +110,7 @@ class ExactModel(CentredModel):
         (method.md section 9, "The noise frame").
     """
 
-    NOISE_FRAME = "calibrated"
+    NOISE_FRAME = "raw"
 
     def __init__(self, readings, F, ref, centre, free_field, field_prior, priors,
                  epoch_weights=None, chunk=20000, planar_normal=None, direction="uniform",
