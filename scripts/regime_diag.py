@@ -12,7 +12,9 @@ Usage::
     CALNOISE=1 python scripts/regime_diag.py planar/3000/mems/cross4   # noise in the
         # calibrated frame (the likelihood's assumption) instead of in raw counts
     RAWNOISE=1 python scripts/regime_diag.py planar/3000/mems/cross4   # the likelihood
-        # with raw-axis noise (ExactModel.NOISE_FRAME = "raw")
+        # with raw-axis noise (ExactModel.NOISE_FRAME = "raw", the default off planar turns)
+    CALFRAME=1 python scripts/regime_diag.py tilt10/3000/mems/cross4   # the likelihood
+        # with calibrated-frame noise off planar turns too (the default before session 6)
 """
 
 from __future__ import annotations
@@ -73,6 +75,9 @@ def main(argv=None):
     if os.environ.get("RAWNOISE"):
         from bayescal.bayes.exact import ExactModel
         ExactModel.NOISE_FRAME = "raw"
+    if os.environ.get("CALFRAME"):
+        from bayescal.bayes.exact import ExactModel
+        ExactModel.NOISE_FRAME = "calibrated"
     if os.environ.get("CALNOISE"):
         V.simulate = _calibrated_noise
     for reg in args.regimes:

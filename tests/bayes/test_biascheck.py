@@ -122,6 +122,7 @@ def test_conditional_direction_density_needs_no_bias_check(cross_array):
     a, sim = _mems_tilt(cross_array)
     cal, _ = bayescal.calibrate(sim.recording, a, seed=1, holdout=False)
     assert cal.diagnostics["direction_density"] == "conditional"
+    assert cal.diagnostics["noise_frame"] == "raw"   # off a planar turn, per raw axis
     bc = cal.diagnostics["bias_check"]
     assert not bc["checked"] and "conditional" in bc["reason"]
     assert _z_rms(cal, sim, a.names) < 2.0             # 5.2 under the uniform density
