@@ -295,15 +295,19 @@ def model_readings(diag, recording, names, x, F, factor=None):
     return x - delta, np.asarray(F, float) + c[0], model
 
 
-def _array_pointwise(x, F, values, fsrc):
+def _array_pointwise(x, F, values, fsrc, noise_frame="calibrated", ref=0):
     """Per-epoch log likelihoods of the array model's draws (:mod:`bayescal.bayes.pointwise`)."""
-    from bayescal.bayes.pointwise import Pointwise, array_loglik, epoch_subset
+    from bayescal.bayes.pointwise import Pointwise, array_loglik, epoch_subset, field_directions
 
     D = len(values["offset_nT"])
     ep = epoch_subset(len(x), D)
     free = fsrc != "F_ref"
+    dirs = (field_directions(x[:, ref], np.mean(values["offset_nT"][:, ref], axis=0),
+                             np.mean(values["matrix"][:, ref], axis=0))
+            if noise_frame == "raw" else None)
     ll = array_loglik(x[ep], F[ep], values["offset_nT"], values["matrix"], values["noise_nT"],
-                      field=np.asarray(values["field_total_nT"], float) if free else None)
+                      field=np.asarray(values["field_total_nT"], float) if free else None,
+                      noise_frame=noise_frame, directions=dirs)
     S = x.shape[1]
     return Pointwise(ll, ep, len(x), f"each epoch's {3 * S} readings (nT) under the array "
                      "model (bayescal.bayes.exact), the robust weights not applied", 3 * S)
@@ -538,7 +542,7 @@ def _calibrate(recording, array, method="bayes", seed=0, progress=False, models=
         values, chains, log_prob, attrs = post.values, post.chains, post.log_prob, post.attrs
         warns += post.warnings
         pw = post.pointwise if post.pointwise is not None else _array_pointwise(
-            x, F, values, fsrc)
+            x, F, values, fsrc, diag.get("noise_frame", "calibrated"), array.ref_index)
         diag["loo"] = pointwise_loo(pw)
         observed = {"readings": x[pw.epochs], "t": np.asarray(recording.t, float)[pw.epochs],
                     "F_ref": F[pw.epochs] if fsrc == "F_ref" else None}

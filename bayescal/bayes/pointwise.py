@@ -82,7 +82,15 @@ def epoch_subset(n_epochs, n_draws, max_values=MAX_VALUES):
     return np.unique(np.linspace(0, n_epochs - 1, keep).round().astype(int))
 
 
-def array_loglik(x, F, offsets, matrices, noise, field=None):
+def field_directions(x_ref, offset, matrix):
+    """Scatter ``mean_k n_k n_k^T`` (3, 3) of the reference's calibrated field directions."""
+    b = (np.asarray(x_ref, float) - offset) @ np.asarray(matrix, float).T
+    nh = b / np.maximum(np.linalg.norm(b, axis=1, keepdims=True), 1e-300)
+    return nh.T @ nh / len(nh)
+
+
+def array_loglik(x, F, offsets, matrices, noise, field=None, noise_frame="calibrated",
+                 directions=None):
     """Per-epoch log density of the readings under the array model, per draw.
 
     Parameters
@@ -97,11 +105,19 @@ def array_loglik(x, F, offsets, matrices, noise, field=None):
         Noise sd per sensor (nT).
     field : ndarray (D,), optional
         Each draw's total field, when it is a parameter.
+    noise_frame : {"calibrated", "raw"}
+        The posterior's noise model (``diagnostics["noise_frame"]``): isotropic in the
+        calibrated frame, or per raw axis (:class:`bayescal.bayes.exact.ExactModel`).
+    directions : ndarray (3, 3), optional
+        With raw-axis noise, the recording's field directions' scatter
+        (:func:`field_directions`) that weights the radial residual's variance.
 
     Returns
     -------
     ndarray (D, n)
     """
+    if noise_frame == "raw":
+        return _array_loglik_raw(x, F, offsets, matrices, noise, field, directions)
     x = np.asarray(x, float)
     n, S, _ = x.shape
     off, M = np.asarray(offsets, float), np.asarray(matrices, float)
@@ -126,6 +142,43 @@ def array_loglik(x, F, offsets, matrices, noise, field=None):
               else np.asarray(field, float)[sl, None])
         r = (np.sum(bbar**2, axis=2) - Fk**2) / (2.0 * Fk)
         out[sl] = (const[sl, None] - 0.5 * dev - 0.5 * Wt[sl, None] * r**2
+                   - 2.0 * np.log(Fk))
+    return out
+
+
+def _array_loglik_raw(x, F, offsets, matrices, noise, field, directions):
+    """:func:`array_loglik` with the noise per raw axis, ``s_i^2 A_i A_i^T`` calibrated."""
+    x = np.asarray(x, float)
+    n, S, _ = x.shape
+    off, M = np.asarray(offsets, float), np.asarray(matrices, float)
+    sig = np.asarray(noise, float)
+    D = len(off)
+    Dn = np.eye(3) / 3.0 if directions is None else np.asarray(directions, float)
+    Mi = np.linalg.inv(M)
+    d23 = np.abs(np.linalg.det(M)) ** (2.0 / 3.0) / sig**2
+    P = d23[..., None, None] * np.einsum("dsba,dsbc->dsac", Mi, Mi)   # (D, S, 3, 3), 1/nT^2
+    Ptot = P.sum(axis=1)
+    Sig = np.linalg.inv(Ptot)
+    wr = 1.0 / np.einsum("dab,ba->d", Sig, Dn)
+    _, logdet = np.linalg.slogdet(M)
+    const = (logdet.sum(axis=1) - 1.5 * S * np.log(2 * np.pi) - 3.0 * np.log(sig).sum(axis=1)
+             - 0.5 * np.linalg.slogdet(Ptot)[1] + 0.5 * np.log(wr) - np.log(2.0))
+    out = np.empty((D, n))
+    step = max(1, _BLOCK // max(1, n * S))
+    xt = np.ascontiguousarray(x.transpose(1, 0, 2))              # (S, n, 3)
+    for a in range(0, D, step):
+        sl = slice(a, min(D, a + step))
+        Md = M[sl]
+        b = xt[None] @ Md.transpose(0, 1, 3, 2) - np.einsum("dsab,dsb->dsa", Md,
+                                                           off[sl])[:, :, None, :]
+        pb = np.einsum("dsab,dsnb->dna", P[sl], b)
+        bbar = np.linalg.solve(Ptot[sl, None], pb[..., None])[..., 0]
+        dv = b - bbar[:, None]
+        dev = np.einsum("dsna,dsab,dsnb->dn", dv, P[sl], dv)
+        Fk = (np.broadcast_to(np.asarray(F, float), (n,))[None] if field is None
+              else np.asarray(field, float)[sl, None])
+        r = (np.sum(bbar**2, axis=2) - Fk**2) / (2.0 * Fk)
+        out[sl] = (const[sl, None] - 0.5 * dev - 0.5 * wr[sl, None] * r**2
                    - 2.0 * np.log(Fk))
     return out
 

@@ -53,7 +53,8 @@ def _no_constant_variable(tree):
 
 
 def test_array_loglik_sums_to_the_exact_models_likelihood(cross_array):
-    """Per epoch, the density whose sum is ExactModel.log_likelihood (up to a constant)."""
+    """Per epoch, the density whose sum is ExactModel.log_likelihood (up to a constant), with
+    the noise in the calibrated frame and per raw axis."""
     arr = cross_array
     sim = simulate(arr, n=200, seed=4)
     x = sim.recording.stacked(arr.names)
@@ -61,13 +62,15 @@ def test_array_loglik_sums_to_the_exact_models_likelihood(cross_array):
     ls = calibrate_ls(x, F, arr.ref_index, arr.names)
     pri = [priors_for(s.sensor_type, arr.priors, arr.path) for s in arr.sensors]
     rng = np.random.default_rng(0)
-    for free in (False, True):
+    for free, frame in ((False, "calibrated"), (True, "calibrated"), (False, "raw"),
+                        (True, "raw")):
         ex = ExactModel(x, F, arr.ref_index, (ls.offsets, ls.matrices), free,
-                        (arr.field.total(), 20.0), pri)
+                        (arr.field.total(), 20.0), pri, noise_frame=frame)
         th0 = ex.pack(ls.offsets, ls.matrices, ls.noise, arr.field.total())
         th = th0 + rng.normal(size=(5, len(th0))) * 1e-4 * np.abs(th0)
         off, M, sig, Fd = ex.unpack(th)
-        ll = array_loglik(x, F, off, M, sig, Fd if free else None)
+        ll = array_loglik(x, F, off, M, sig, Fd if free else None, noise_frame=frame,
+                          directions=ex._dirs)
         diff = ll.sum(axis=1) - ex.log_likelihood(off, M, sig, Fd)
         assert np.ptp(diff) < 1e-6 * np.abs(ll.sum(axis=1)).max(), diff
         assert np.ptp(ll.sum(axis=1)) > 1.0          # the draws differ: the test can fail
