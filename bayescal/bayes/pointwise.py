@@ -116,53 +116,27 @@ def array_loglik(x, F, offsets, matrices, noise, field=None, noise_frame="calibr
     -------
     ndarray (D, n)
     """
-    if noise_frame == "raw":
-        return _array_loglik_raw(x, F, offsets, matrices, noise, field, directions)
     x = np.asarray(x, float)
     n, S, _ = x.shape
     off, M = np.asarray(offsets, float), np.asarray(matrices, float)
     sig = np.asarray(noise, float)
     D = len(off)
-    out = np.empty((D, n))
-    w = 1.0 / sig**2                                             # (D, S)
-    Wt = w.sum(axis=1)
     _, logdet = np.linalg.slogdet(M)
     const = (logdet.sum(axis=1) - 1.5 * S * np.log(2 * np.pi) - 3.0 * np.log(sig).sum(axis=1)
-             - np.log(2.0 * Wt))                                 # (D,)
-    step = max(1, _BLOCK // max(1, n * S))
-    xt = np.ascontiguousarray(x.transpose(1, 0, 2))              # (S, n, 3)
-    for a in range(0, D, step):
-        sl = slice(a, min(D, a + step))
-        Md = M[sl]
-        b = xt[None] @ Md.transpose(0, 1, 3, 2) - np.einsum("dsab,dsb->dsa", Md,
-                                                           off[sl])[:, :, None, :]
-        bbar = np.einsum("ds,dsna->dna", w[sl], b) / Wt[sl, None, None]
-        dev = np.einsum("ds,dsn->dn", w[sl], np.sum((b - bbar[:, None]) ** 2, axis=3))
-        Fk = (np.broadcast_to(np.asarray(F, float), (n,))[None] if field is None
-              else np.asarray(field, float)[sl, None])
-        r = (np.sum(bbar**2, axis=2) - Fk**2) / (2.0 * Fk)
-        out[sl] = (const[sl, None] - 0.5 * dev - 0.5 * Wt[sl, None] * r**2
-                   - 2.0 * np.log(Fk))
-    return out
-
-
-def _array_loglik_raw(x, F, offsets, matrices, noise, field, directions):
-    """:func:`array_loglik` with the noise per raw axis, ``s_i^2 A_i A_i^T`` calibrated."""
-    x = np.asarray(x, float)
-    n, S, _ = x.shape
-    off, M = np.asarray(offsets, float), np.asarray(matrices, float)
-    sig = np.asarray(noise, float)
-    D = len(off)
-    Dn = np.eye(3) / 3.0 if directions is None else np.asarray(directions, float)
-    Mi = np.linalg.inv(M)
-    d23 = np.abs(np.linalg.det(M)) ** (2.0 / 3.0) / sig**2
-    P = d23[..., None, None] * np.einsum("dsba,dsbc->dsac", Mi, Mi)   # (D, S, 3, 3), 1/nT^2
-    Ptot = P.sum(axis=1)
-    Sig = np.linalg.inv(Ptot)
-    wr = 1.0 / np.einsum("dab,ba->d", Sig, Dn)
-    _, logdet = np.linalg.slogdet(M)
-    const = (logdet.sum(axis=1) - 1.5 * S * np.log(2 * np.pi) - 3.0 * np.log(sig).sum(axis=1)
-             - 0.5 * np.linalg.slogdet(Ptot)[1] + 0.5 * np.log(wr) - np.log(2.0))
+             - np.log(2.0))                                      # (D,)
+    raw = noise_frame == "raw"
+    if raw:   # precisions s_i^-2 (A_i A_i^T)^-1, A_i = M_i / det(M_i)^(1/3); 1/nT^2
+        Mi = np.linalg.inv(M)
+        d23 = np.abs(np.linalg.det(M)) ** (2.0 / 3.0) / sig**2
+        P = d23[..., None, None] * np.einsum("dsba,dsbc->dsac", Mi, Mi)   # (D, S, 3, 3)
+        Ptot = P.sum(axis=1)
+        Dn = np.eye(3) / 3.0 if directions is None else np.asarray(directions, float)
+        wr = 1.0 / np.einsum("dab,ba->d", np.linalg.inv(Ptot), Dn)
+        const += 0.5 * np.log(wr) - 0.5 * np.linalg.slogdet(Ptot)[1]
+    else:
+        w = 1.0 / sig**2                                         # (D, S)
+        wr = w.sum(axis=1)
+        const -= np.log(wr)
     out = np.empty((D, n))
     step = max(1, _BLOCK // max(1, n * S))
     xt = np.ascontiguousarray(x.transpose(1, 0, 2))              # (S, n, 3)
@@ -171,10 +145,14 @@ def _array_loglik_raw(x, F, offsets, matrices, noise, field, directions):
         Md = M[sl]
         b = xt[None] @ Md.transpose(0, 1, 3, 2) - np.einsum("dsab,dsb->dsa", Md,
                                                            off[sl])[:, :, None, :]
-        pb = np.einsum("dsab,dsnb->dna", P[sl], b)
-        bbar = np.linalg.solve(Ptot[sl, None], pb[..., None])[..., 0]
-        dv = b - bbar[:, None]
-        dev = np.einsum("dsna,dsab,dsnb->dn", dv, P[sl], dv)
+        if raw:
+            pb = np.einsum("dsab,dsnb->dna", P[sl], b)
+            bbar = np.linalg.solve(Ptot[sl, None], pb[..., None])[..., 0]
+            dv = b - bbar[:, None]
+            dev = np.einsum("dsna,dsab,dsnb->dn", dv, P[sl], dv)
+        else:
+            bbar = np.einsum("ds,dsna->dna", w[sl], b) / wr[sl, None, None]
+            dev = np.einsum("ds,dsn->dn", w[sl], np.sum((b - bbar[:, None]) ** 2, axis=3))
         Fk = (np.broadcast_to(np.asarray(F, float), (n,))[None] if field is None
               else np.asarray(field, float)[sl, None])
         r = (np.sum(bbar**2, axis=2) - Fk**2) / (2.0 * Fk)
