@@ -297,13 +297,14 @@ def model_readings(diag, recording, names, x, F, factor=None):
 
 def _array_pointwise(x, F, values, fsrc, noise_frame="calibrated", ref=0):
     """Per-epoch log likelihoods of the array model's draws (:mod:`bayescal.bayes.pointwise`)."""
-    from bayescal.bayes.pointwise import Pointwise, array_loglik, epoch_subset, field_directions
+    from bayescal.bayes.exact import direction_scatter
+    from bayescal.bayes.pointwise import Pointwise, array_loglik, epoch_subset
 
     D = len(values["offset_nT"])
     ep = epoch_subset(len(x), D)
     free = fsrc != "F_ref"
-    dirs = (field_directions(x[:, ref], np.mean(values["offset_nT"][:, ref], axis=0),
-                             np.mean(values["matrix"][:, ref], axis=0))
+    dirs = (direction_scatter(x[:, ref], np.mean(values["offset_nT"][:, ref], axis=0),
+                              np.mean(values["matrix"][:, ref], axis=0))
             if noise_frame == "raw" else None)
     ll = array_loglik(x[ep], F[ep], values["offset_nT"], values["matrix"], values["noise_nT"],
                       field=np.asarray(values["field_total_nT"], float) if free else None,

@@ -72,6 +72,35 @@ def _singular_guard(M):
     return bad[..., None, None] * np.eye(3)
 
 
+def raw_precisions(M, s):
+    """Raw-axis noise: each sensor's calibrated noise precision ``(s^2 A A^T)^-1`` (..., 3, 3).
+
+    ``A = M / det(M)^(1/3)``: the noise isotropic per raw axis, ``s`` its calibrated sd
+    for a conformal M (where the model is the calibrated-frame one exactly); ``s`` in any
+    unit, the precision in its inverse square.
+    """
+    Mi = np.linalg.inv(M)
+    d23 = np.abs(np.linalg.det(M)) ** (2.0 / 3.0) / s**2
+    return d23[..., None, None] * np.einsum("...ba,...bc->...ac", Mi, Mi)
+
+
+def radial_precision(Ptot, directions):
+    """``1 / tr(Sigma D)``: the radial residual's precision over the recording's directions.
+
+    ``Sigma = Ptot^-1`` (W, 3, 3) is the noise-weighted mean field's covariance,
+    ``D = mean_k n_k n_k^T`` (:func:`direction_scatter`).
+    """
+    return 1.0 / np.einsum("wab,ba->w", np.linalg.inv(Ptot), directions)
+
+
+def direction_scatter(x_ref, offset, matrix, weights=None):
+    """``mean_k n_k n_k^T`` (3, 3) of the reference's calibrated field directions ``n_k``."""
+    b = (np.asarray(x_ref, float) - offset) @ np.asarray(matrix, float).T
+    nh = b / np.maximum(np.linalg.norm(b, axis=1, keepdims=True), 1e-300)
+    w = np.ones(len(nh)) if weights is None else np.asarray(weights, float)
+    return (nh * w[:, None]).T @ nh / max(float(w.sum()), 1e-300)
+
+
 class ExactModel(CentredModel):
     """Exact log posterior of the full parameter vector, vectorised over walkers.
 
@@ -163,14 +192,11 @@ class ExactModel(CentredModel):
             xbar = w @ x[:, ref] / w.sum()
             self._b0 = float(self._a0 @ (self.Mc[ref] @ (xbar - self.Oc[ref]))) / self.F0
             sA, vA = 0.0, np.zeros(d)
-        Dn = np.zeros((3, 3))   # the epochs' field directions' scatter (raw-axis noise)
         for c0 in range(0, N, chunk):
             sl = slice(c0, c0 + chunk)
             xr, u = self._u(x[sl])
             ww = w[sl]
             Suu += (u * ww[:, None]).T @ u
-            nh = xr / np.maximum(np.linalg.norm(xr, axis=1, keepdims=True), 1e-300)
-            Dn += (nh * ww[:, None]).T @ nh
             if self.direction == "acg":
                 us.append(u)
             n = len(u)
@@ -190,7 +216,9 @@ class ExactModel(CentredModel):
                 vA += (A * ww) @ u
             Psi += (psi * q[:, None]).T @ psi
         self.Suu, self.Psi = Suu, Psi
-        self._dirs = Dn / max(float(w.sum()), 1e-300)
+        # the field directions' scatter that weights the raw-axis radial residual (sphere)
+        self._dirs = (direction_scatter(x[:, ref], self.Oc[ref], self.Mc[ref], w)
+                      if self.noise_frame == "raw" and not self.planar else None)
         if self.planar:
             self._sA, self._vA = sA, vA
         self.directions = ACGDirections(np.vstack(us), w) if us else None
@@ -320,16 +348,7 @@ class ExactModel(CentredModel):
             out = out - 2.0 * n * np.log(F / self.F0)
         return out
 
-    @staticmethod
-    def _precisions(M, s):
-        """Raw-axis noise: each sensor's calibrated noise precision ``(s^2 A A^T)^-1`` (W, S, 3, 3).
-
-        ``A = M / det(M)^(1/3)``: the noise isotropic per raw axis, ``s`` its calibrated sd
-        for a conformal M (where the model is the calibrated-frame one exactly).
-        """
-        Mi = np.linalg.inv(M)
-        d23 = np.abs(np.linalg.det(M)) ** (2.0 / 3.0) / s**2
-        return d23[..., None, None] * np.einsum("wsba,wsbc->wsac", Mi, Mi)
+    _precisions = staticmethod(raw_precisions)
 
     def _scalar_precisions(self, Ptot, a=None):
         """Log det of the mean's precision and the precisions of its radial and axial residuals.
@@ -345,8 +364,8 @@ class ExactModel(CentredModel):
         tr = np.einsum("wii->w", Sig)
         ld = np.linalg.slogdet(Ptot)[1]
         if a is None:
-            v = np.einsum("wab,ba->w", Sig, self._dirs)
-            return ld, 1.0 / v, 1.0 / v
+            wr = radial_precision(Ptot, self._dirs)
+            return ld, wr, wr
         va = np.einsum("wa,wab,wb->w", a, Sig, a)
         return ld, 2.0 / (tr - va), 1.0 / va
 

@@ -35,6 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bayescal.bayes.exact import radial_precision, raw_precisions
+
 __all__ = ["MAX_VALUES", "Pointwise", "array_loglik", "epoch_subset", "pointwise_loo",
            "sensor_loglik"]
 
@@ -82,13 +84,6 @@ def epoch_subset(n_epochs, n_draws, max_values=MAX_VALUES):
     return np.unique(np.linspace(0, n_epochs - 1, keep).round().astype(int))
 
 
-def field_directions(x_ref, offset, matrix):
-    """Scatter ``mean_k n_k n_k^T`` (3, 3) of the reference's calibrated field directions."""
-    b = (np.asarray(x_ref, float) - offset) @ np.asarray(matrix, float).T
-    nh = b / np.maximum(np.linalg.norm(b, axis=1, keepdims=True), 1e-300)
-    return nh.T @ nh / len(nh)
-
-
 def array_loglik(x, F, offsets, matrices, noise, field=None, noise_frame="calibrated",
                  directions=None):
     """Per-epoch log density of the readings under the array model, per draw.
@@ -110,7 +105,8 @@ def array_loglik(x, F, offsets, matrices, noise, field=None, noise_frame="calibr
         calibrated frame, or per raw axis (:class:`bayescal.bayes.exact.ExactModel`).
     directions : ndarray (3, 3), optional
         With raw-axis noise, the recording's field directions' scatter
-        (:func:`field_directions`) that weights the radial residual's variance.
+        (:func:`bayescal.bayes.exact.direction_scatter`) that weights the radial
+        residual's variance.
 
     Returns
     -------
@@ -125,13 +121,11 @@ def array_loglik(x, F, offsets, matrices, noise, field=None, noise_frame="calibr
     const = (logdet.sum(axis=1) - 1.5 * S * np.log(2 * np.pi) - 3.0 * np.log(sig).sum(axis=1)
              - np.log(2.0))                                      # (D,)
     raw = noise_frame == "raw"
-    if raw:   # precisions s_i^-2 (A_i A_i^T)^-1, A_i = M_i / det(M_i)^(1/3); 1/nT^2
-        Mi = np.linalg.inv(M)
-        d23 = np.abs(np.linalg.det(M)) ** (2.0 / 3.0) / sig**2
-        P = d23[..., None, None] * np.einsum("dsba,dsbc->dsac", Mi, Mi)   # (D, S, 3, 3)
+    if raw:   # the model's precisions (D, S, 3, 3), 1/nT^2, and radial weight
+        P = raw_precisions(M, sig)
         Ptot = P.sum(axis=1)
-        Dn = np.eye(3) / 3.0 if directions is None else np.asarray(directions, float)
-        wr = 1.0 / np.einsum("dab,ba->d", np.linalg.inv(Ptot), Dn)
+        wr = radial_precision(Ptot, np.eye(3) / 3.0 if directions is None
+                              else np.asarray(directions, float))
         const += 0.5 * np.log(wr) - 0.5 * np.linalg.slogdet(Ptot)[1]
     else:
         w = 1.0 / sig**2                                         # (D, S)
