@@ -360,12 +360,12 @@ class ExactModel(CentredModel):
         attitudes never visit do not count), ``(tr Sigma - a^T Sigma a) / 2`` across the axis a
         of a planar turn (whose axial residual has ``a^T Sigma a`` exactly).
         """
-        Sig = np.linalg.inv(Ptot)
-        tr = np.einsum("wii->w", Sig)
         ld = np.linalg.slogdet(Ptot)[1]
         if a is None:
             wr = radial_precision(Ptot, self._dirs)
             return ld, wr, wr
+        Sig = np.linalg.inv(Ptot)
+        tr = np.einsum("wii->w", Sig)
         va = np.einsum("wa,wab,wb->w", a, Sig, a)
         return ld, 2.0 / (tr - va), 1.0 / va
 
