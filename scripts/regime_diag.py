@@ -12,7 +12,7 @@ Usage::
     CALNOISE=1 python scripts/regime_diag.py planar/3000/mems/cross4   # noise in the
         # calibrated frame (the likelihood's assumption) instead of in raw counts
     RAWNOISE=1 python scripts/regime_diag.py planar/3000/mems/cross4   # the likelihood
-        # with raw-axis noise (ExactModel.NOISE_FRAME = "raw", the default off planar turns)
+        # with raw-axis noise on planar turns too (engine.PLANAR_NOISE_FRAME = "raw")
     CALFRAME=1 python scripts/regime_diag.py tilt10/3000/mems/cross4   # the likelihood
         # with calibrated-frame noise off planar turns too (the default before session 6)
 """
@@ -73,8 +73,9 @@ def main(argv=None):
     args = p.parse_args(argv)
     V.bayescal.calibrate = _capturing
     if os.environ.get("RAWNOISE"):
+        import bayescal.bayes.engine as E
         from bayescal.bayes.exact import ExactModel
-        ExactModel.NOISE_FRAME = "raw"
+        ExactModel.NOISE_FRAME = E.PLANAR_NOISE_FRAME = "raw"
     if os.environ.get("CALFRAME"):
         from bayescal.bayes.exact import ExactModel
         ExactModel.NOISE_FRAME = "calibrated"
@@ -98,6 +99,9 @@ def main(argv=None):
                          for k in ("checked", "significant", "z_max")},
                 "z_offsets": round(V._zrms([r], "offsets"), 2),
                 "z_matrix": round(V._zrms([r], "matrix"), 2),
+                "determined": (V._pct(V._pool([r], "determined")) + f" of "
+                               f"{V._pool([r], 'determined')[1]}"),
+                "z_determined": round(V._zrms([r], "determined"), 2),
                 "z_off": [round(z, 2) for z in r.get("offsets", {}).get("z", [])],
                 "z_mat": [round(z, 2) for z in r.get("matrix", {}).get("z", [])],
                 "path": d.get("posterior_path"), "khat": d.get("psis_khat"),

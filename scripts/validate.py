@@ -57,6 +57,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 import bayescal  # noqa: E402
+from bayescal.bayes.priors import Priors  # noqa: E402
 from bayescal.calib.propagate import propagate  # noqa: E402
 from bayescal.calib.tensor import tensor_columns, tensor_operator  # noqa: E402
 from bayescal.io.arrayfile import read_array  # noqa: E402
@@ -69,6 +70,7 @@ LENGTHS = (40, 300, 3000)
 KINDS = ("fluxgate", "mems")
 ARRAYS = {"cross4": "data/cross4-demo.toml", "ring8": "data/ring8.toml"}
 LEVEL = 90.0
+DETERMINED = 0.5   # a principal direction is determined below this posterior sd / prior sd
 QUICK = [("sphere", 300, "fluxgate", "cross4"), ("planar", 300, "fluxgate", "cross4"),
          ("sphere", 300, "mems", "cross4")]
 
@@ -156,6 +158,9 @@ def one_case(regime, k, seed, give_type=False, max_seconds=60.0, n_draws=300, **
                 mat["z"].append(float((np.asarray(q["matrix"]["mean"])[r, c] - tv) / sd))
                 mat["rank"].append(float(np.mean(D_mat[:, i, r, c] < tv)))
     out["offsets"], out["matrix"] = off, mat
+    out["determined"] = determined_z(D_off, D_mat, truth, array.ref_index,
+                                     [Priors(**chosen[s]["priors"]) if chosen.get(s, {}).get(
+                                         "priors") else None for s in names])
     # a survey line past a dipole, the same sensors
     mdir = rng.normal(size=3)
     scale = 1.0 if kind == "fluxgate" else 30.0
@@ -175,13 +180,48 @@ def one_case(regime, k, seed, give_type=False, max_seconds=60.0, n_draws=300, **
     return out
 
 
+def determined_z(D_off, D_mat, truth, ref, priors, ratio=DETERMINED):
+    """The truth's z-scores along the directions the data determine, for one array.
+
+    Offsets and matrix entries (the reference's upper triangle) in units of their prior
+    sds; the draws' covariance ``C`` there is diagonalised, and its eigenvectors whose
+    posterior sd is below ``ratio`` prior sds are the determined combinations (the
+    others are the prior's, where a truth drawn from the narrower hardware ranges sits
+    well inside the interval by design). Returns ``{"z": [...], "inside": [...]}`` with
+    ``inside`` for the central 90 % (|z| < 1.645), or None without the priors.
+    """
+    if any(p is None for p in priors):
+        return None
+    cols, tv, sd = [], [], []
+    for i, p in enumerate(priors):
+        sd_d, sd_o = p.entry_sd()
+        for a in range(3):
+            cols.append(D_off[:, i, a])
+            tv.append(truth.offsets[i, a])
+            sd.append(p.offset_sd_nT)
+        for r in range(3):
+            for c in range(3):
+                if i == ref and r > c:
+                    continue
+                cols.append(D_mat[:, i, r, c])
+                tv.append(truth.matrices[i, r, c])
+                sd.append(sd_d if r == c else sd_o)
+    sd = np.asarray(sd)
+    Y = np.column_stack(cols) / sd
+    t = np.asarray(tv) / sd
+    lam, V = np.linalg.eigh(np.cov(Y, rowvar=False))
+    keep = np.sqrt(np.clip(lam, 0, None)) < ratio
+    z = (V[:, keep].T @ (Y.mean(axis=0) - t)) / np.sqrt(lam[keep])
+    return {"z": z.tolist(), "inside": (np.abs(z) < 1.645).tolist()}
+
+
 def _pool(rs, key):
-    v = [x for r in rs if key in r for x in r[key]["inside"]]
+    v = [x for r in rs if r.get(key) for x in r[key]["inside"]]
     return (sum(v), len(v))
 
 
 def _zrms(rs, key):
-    z = [x for r in rs if key in r for x in r[key]["z"]]
+    z = [x for r in rs if r.get(key) for x in r[key]["z"]]
     return float(np.sqrt(np.mean(np.square(z)))) if z else math.nan
 
 
@@ -193,12 +233,13 @@ def summarise(results, by):
     rows = {}
     for key, rs in groups.items():
         ok = [r for r in rs if "error" not in r]
-        o, m = _pool(ok, "offsets"), _pool(ok, "matrix")
+        o, m, dz = _pool(ok, "offsets"), _pool(ok, "matrix"), _pool(ok, "determined")
         t = (sum(r["tensor"]["inside"] for r in ok), sum(r["tensor"]["total"] for r in ok))
         rows[key] = {"arrays": len(rs), "errors": len(rs) - len(ok),
                      "converged": sum(r.get("converged", False) for r in ok),
                      "offsets": o, "matrix": m, "tensor": t,
                      "z_rms_offsets": _zrms(ok, "offsets"), "z_rms_matrix": _zrms(ok, "matrix"),
+                     "determined": dz, "z_rms_determined": _zrms(ok, "determined"),
                      "seconds_median": float(np.median([r["seconds"] for r in rs]))}
     return rows
 
@@ -243,11 +284,13 @@ def plot_ranks(results, out):
 
 def _table(rows, label):
     L = [f"| {label} | arrays | errors | converged | offsets | matrix entries | tensor bands "
-         "| z rms offsets | z rms matrix | median s |", "|---|---|---|---|---|---|---|---|---|---|"]
+         "| z rms offsets | z rms matrix | determined: 90 % / z rms | median s |",
+         "|---|---|---|---|---|---|---|---|---|---|---|"]
     for k, r in rows.items():
         L.append(f"| {k} | {r['arrays']} | {r['errors']} | {r['converged']} | "
                  f"{_pct(r['offsets'])} | {_pct(r['matrix'])} | {_pct(r['tensor'])} | "
                  f"{r['z_rms_offsets']:.2f} | {r['z_rms_matrix']:.2f} | "
+                 f"{_pct(r['determined'])} / {r['z_rms_determined']:.2f} ({r['determined'][1]}) | "
                  f"{r['seconds_median']:.1f} |")
     return [*L, ""]
 
@@ -262,6 +305,12 @@ def write_report(results, args, out, seconds):
          "(`bayescal.simulate.HARDWARE_RANGES`), not from the priors; the array files' "
          f"sensor_type {'given' if args.give_type else 'withheld (chosen from the data)'}.\n",
          "Target: 85-95 % of 90 % intervals hold the truth; z rms 0.9-1.1.\n",
+         "*Determined*: the truth's z-scores along the posterior's principal directions "
+         f"(offsets and matrix entries in prior sds) whose sd is below {DETERMINED} prior sds, "
+         "the combinations the data fix (their count in brackets). The other directions "
+         "keep the prior's width, wider than the hardware ranges the truths come from, so "
+         "their intervals hold the truth more often than 90 % by design (a planar turn, "
+         "40 epochs).\n",
          "## Overall\n"]
     L += _table({"all": allrow}, "")
     L += ["## Per regime (attitudes / epochs / sensor size / array)\n"]

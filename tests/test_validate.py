@@ -6,6 +6,8 @@ import importlib.util
 import json
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -36,3 +38,10 @@ def test_small_study_writes_a_table_per_regime(tmp_path):
     # the planar turn's undetermined directions are measured and as wide as the prior
     planar = next(r for r in res if r["attitudes"] == "planar")
     assert planar["identifiability"]["undetermined_ratio_min"] > 0.8
+    # what the data determine is at its posterior's width: z-scores of the truth along
+    # the determined principal directions (most of the 45 on the sphere, fewer planar)
+    for r in (sphere, planar):
+        z = np.asarray(r["determined"]["z"])
+        assert len(z) >= 20 and 0.6 < np.sqrt(np.mean(z**2)) < 1.6
+    assert len(sphere["determined"]["z"]) > len(planar["determined"]["z"])
+    assert "determined: 90 % / z rms" in md

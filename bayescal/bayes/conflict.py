@@ -308,8 +308,11 @@ def resolve_priors(array, ls, x, F, threshold=THRESHOLD_SD):
     noise = np.asarray(ls.noise, float).copy()
     if planar_normal(np.asarray(x, float), ref, np.ones(len(x))) is not None:
         # on a planar turn the ellipsoid overfits its free axis and its noise is far too
-        # small; across the plane the readings vary by their noise alone
+        # small; across the plane the readings vary by their noise alone. Its offsets and
+        # matrix are one of a family that fits alike (the Fisher information at such a
+        # degenerate point can still look determined): none of them is judged
         noise = np.fmax(noise, plane_noise(np.asarray(x, float)))
+        det[:] = False
     priors, chosen, conflicts, warns = [], {}, [], []
     untyped = [i for i, s in enumerate(array.sensors) if not getattr(s, "sensor_type_given", True)]
     for i in untyped:

@@ -46,6 +46,7 @@ __all__ = ["PosteriorResult", "robust_weights", "sample_posterior"]
 NU = 4.0            # Student-t degrees of freedom of the robust weights
 OUTLIER_P = 1e-4    # an epoch is an outlier when its residual is this improbable
 FAMILY_P = 0.01     # ... and, over the recording, at most this probable for some clean epoch
+PLANAR_NOISE_FRAME = "raw"   # a planar turn's noise frame (method.md section 9)
 
 
 def robust_weights(e2, dof, nu=NU, p=None, max_fraction=0.2):
@@ -523,12 +524,11 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
     exact = ExactModel(x, F, ref, (off, M), free, fprior, priors, epoch_weights=weights,
                        direction=direction_density(direction, x, off, M, c["sig"]))
     normal = planar_normal(x, ref, weights)
-    # a planar turn's model keeps the calibrated-frame noise: with raw-axis noise the column
-    # along each sensor's plane normal is the prior's alone, and the sampler does not yet
-    # converge there (method.md section 9, "The noise frame")
+    # a planar turn's field model, noise frame PLANAR_NOISE_FRAME (raw: the column along each
+    # sensor's plane normal is the prior's alone, as the data leave it; method.md section 9)
     model = exact if normal is None else ExactModel(x, F, ref, (off, M), free, fprior, priors,
                                                     epoch_weights=weights, planar_normal=normal,
-                                                    noise_frame="calibrated")
+                                                    noise_frame=PLANAR_NOISE_FRAME)
     pnames = ([f"log_noise[{s}]" for s in names] + (["field"] if free else [])
               + [f"offset[{s},{a}]" for s in names for a in "xyz"]
               + [f"matrix[{s},{r}{c}]" for s in names for r in "xyz" for c in "xyz"])

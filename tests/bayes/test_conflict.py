@@ -50,6 +50,19 @@ def test_planar_turn_judged_by_noise_alone(cross_array):
     assert not res.conflicts
 
 
+@pytest.mark.parametrize("seed", [2, 3, 4])
+def test_planar_mems_seed_never_conflicts(cross_array, seed):
+    """MEMS-sized errors on a planar turn: the degenerate ellipsoid's Fisher information can
+    look determined for one sensor (seeds 2-4 of this cross did: 4-8 false conflicts, priors
+    widened up to 37x, which the free matrix column then wandered over); none is judged."""
+    a = _untyped(cross_array)
+    _, x, F, ls = _seed(a, "mems", attitudes="planar", n=3000, seed=seed)
+    res = resolve_priors(a, ls, x, F)
+    assert not res.conflicts and not res.warnings
+    assert all(v["sensor_type"] == "mems" and v["offsets_used"] == []
+               for v in res.sensor_type_chosen.values())
+
+
 def test_given_type_in_conflict_is_named_with_its_fix_and_widened(cross_array):
     a = copy.deepcopy(cross_array)                    # says fluxgate; the sensors are MEMS
     _, x, F, ls = _seed(a, "mems")

@@ -87,7 +87,7 @@ def test_engine_takes_the_ridge_laplace_on_a_planar_turn(cross):
                             max_seconds=60)
     d = post.diagnostics
     assert d["field_model"] == "planar" and d["psis_proposal"] == "ridge"
-    assert d["noise_frame"] == "calibrated"   # a planar turn keeps the calibrated frame
+    assert d["noise_frame"] == "raw"   # per raw axis, as the simulator adds it
     assert d["posterior_path"] == "psis" and d["psis_khat"] < d["psis_khat_threshold"]
     assert d["converged"] and d["psis_ess"] >= 400
     z = []
