@@ -105,7 +105,7 @@ def main(argv=None):
                 "z_off": [round(z, 2) for z in r.get("offsets", {}).get("z", [])],
                 "z_mat": [round(z, 2) for z in r.get("matrix", {}).get("z", [])],
                 "path": d.get("posterior_path"), "khat": d.get("psis_khat"),
-                "khat_collapsed": d.get("psis_khat_collapsed"), "rhat": d.get("rhat_max"),
+                "khat_collapsed": d.get("psis_khat_collapsed"), "psis_ess": d.get("psis_ess"), "rhat": d.get("rhat_max"),
                 "walkers": d.get("walkers"), "steps": d.get("steps"),
                 "mode_gap": d.get("mode_gap"),
                 "warnings": [w[:120] for w in CAP.get("warnings", [])]}, default=float),

@@ -184,8 +184,9 @@ def determined_z(D_off, D_mat, truth, ref, priors, ratio=DETERMINED):
     """The truth's z-scores along the directions the data determine, for one array.
 
     Offsets and matrix entries (the reference's upper triangle) in units of their prior
-    sds; the draws' covariance ``C`` there is diagonalised, and its eigenvectors whose
-    posterior sd is below ``ratio`` prior sds are the determined combinations (the
+    sds; the draws' covariance ``C`` there is diagonalised, and its eigenvectors (from the
+    even draws) whose posterior sd (from the odd draws) is below ``ratio`` prior sds are
+    the determined combinations (the
     others are the prior's, where a truth drawn from the narrower hardware ranges sits
     well inside the interval by design). Returns ``{"z": [...], "inside": [...]}`` with
     ``inside`` for the central 90 % (|z| < 1.645), or None without the priors.
@@ -209,9 +210,14 @@ def determined_z(D_off, D_mat, truth, ref, priors, ratio=DETERMINED):
     sd = np.asarray(sd)
     Y = np.column_stack(cols) / sd
     t = np.asarray(tv) / sd
-    lam, V = np.linalg.eigh(np.cov(Y, rowvar=False))
-    keep = np.sqrt(np.clip(lam, 0, None)) < ratio
-    z = (V[:, keep].T @ (Y.mean(axis=0) - t)) / np.sqrt(lam[keep])
+    # directions from half the draws, their sds from the other half: the smallest eigenvalues
+    # of a covariance estimated from as many draws as a few times the parameters are biased
+    # low, and the directions chosen by the same draws would look too narrow
+    _, V = np.linalg.eigh(np.cov(Y[0::2], rowvar=False))
+    P = Y[1::2] @ V
+    lam = P.var(axis=0, ddof=1)
+    keep = np.sqrt(lam) < ratio
+    z = (P.mean(axis=0) - t @ V)[keep] / np.sqrt(lam[keep])
     return {"z": z.tolist(), "inside": (np.abs(z) < 1.645).tolist()}
 
 

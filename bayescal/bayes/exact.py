@@ -63,6 +63,7 @@ __all__ = ["ExactModel"]
 
 _IU = np.triu_indices(3)
 _REF_DIAG = np.array([0, 3, 5])   # positions of the diagonal in the upper-triangular entries
+TILT_SD_RAD = 0.01   # prior sd of the turning axis' tilt from the reference's plane normal
 
 
 def _singular_guard(M):
@@ -125,9 +126,12 @@ class ExactModel(CentredModel):
     chunk : int
         Epochs per block when forming the moments (bounds memory).
     planar_normal : ndarray (3,), optional
-        The turning axis as the reference's raw plane normal: the field model of
-        a planar turn (:mod:`bayescal.bayes.planar`) with one more parameter,
-        the field's component beta along the axis (last); the sphere otherwise.
+        The reference's raw plane normal: the field model of a planar turn with three
+        more parameters (last): the turning axis' tilt from this normal (two angles,
+        rad, prior sd :data:`TILT_SD_RAD`; a normal estimated from the readings is off
+        by about the noise over the circle's radius, as much as the other sensors'
+        tilts are determined, so it is sampled, not plugged in) and the field's
+        component beta along the axis; the sphere otherwise.
     direction : {"uniform", "acg"}
         The field direction's density on the sphere: uniform, or the profiled angular
         central Gaussian learnt from the data (:mod:`bayescal.bayes.direction`; its
@@ -156,9 +160,13 @@ class ExactModel(CentredModel):
         self.planar = planar_normal is not None
         if self.planar:
             self.normal = np.asarray(planar_normal, float) / np.linalg.norm(planar_normal)
-            self.beta_index = self.ndim
-            self.ndim += 1
-            self.names.append("beta_nT (field along the turning axis)")
+            # two unit vectors across the normal: the tilt's directions
+            self._tb = np.linalg.svd(self.normal[None])[2][1:]
+            self.tilt_index = np.arange(self.ndim, self.ndim + 2)
+            self.beta_index = self.ndim + 2
+            self.ndim += 3
+            self.names += ["axis tilt 1 (rad)", "axis tilt 2 (rad)",
+                           "beta_nT (field along the turning axis)"]
         for p in self.layout.matrix[ref][_REF_DIAG]:
             self.names[p] = f"log {self.names[p]}"
         for i in range(S):
@@ -269,12 +277,13 @@ class ExactModel(CentredModel):
         F = th[:, L.field] if L.free_field else np.full(W, self.F0)
         return off, M, sig, F
 
-    def pack(self, offsets, matrices, noise, field=None, beta=None):
+    def pack(self, offsets, matrices, noise, field=None, beta=None, tilt=None):
         """Flat parameter vectors (W, ndim) of calibrations (inverse of :meth:`unpack`).
 
         ``offsets`` (W, S, 3), ``matrices`` (W, S, 3, 3), ``noise`` (W, S) and
         ``field`` (W,); one calibration without the leading axis gives (ndim,). A planar
-        model's ``beta`` defaults to the calibrated mean field along the axis.
+        model's ``tilt`` (W, 2) defaults to none, its ``beta`` to the calibrated mean
+        field along the axis.
         """
         single = np.ndim(noise) == 1
         off = np.asarray(offsets, float).reshape(-1, self.S, 3)
@@ -297,25 +306,36 @@ class ExactModel(CentredModel):
         if L.free_field:
             th[:, L.field] = self.F0 if field is None else np.asarray(field, float).reshape(-1)
         if self.planar:   # (inside the support |beta| < F)
-            b = (self.mean_axis_field(off, M, sig) if beta is None
+            t = np.zeros((W, 2)) if tilt is None else np.asarray(tilt, float).reshape(-1, 2)
+            th[:, self.tilt_index] = t
+            b = (self.mean_axis_field(off, M, sig, t) if beta is None
                  else np.asarray(beta, float).reshape(-1))
             Fw = th[:, L.field] if L.free_field else self.F0
             th[:, -1] = np.clip(b, -0.999 * Fw, 0.999 * Fw)
         return th[0] if single else th
 
-    def axis(self, M):
-        """The turning axis in the output frame, ``M_ref^-T n / |.|`` (W, 3)."""
-        a = np.linalg.solve(np.swapaxes(M[:, self.ref], 1, 2), np.broadcast_to(
-            self.normal, (*M.shape[:1], 3))[..., None])[..., 0]
+    def tilt(self, theta):
+        """The turning axis' tilt (W, 2) of parameter vectors (W, ndim)."""
+        return np.atleast_2d(theta)[:, self.tilt_index]
+
+    def axis(self, M, tilt=None):
+        """The turning axis in the output frame, ``M_ref^-T n / |.|`` (W, 3).
+
+        ``n`` is the reference's raw plane normal tilted by ``tilt`` (W, 2) rad (none).
+        """
+        n = np.broadcast_to(self.normal, (*M.shape[:1], 3))
+        if tilt is not None:
+            n = n + np.asarray(tilt, float).reshape(-1, 2) @ self._tb
+        a = np.linalg.solve(np.swapaxes(M[:, self.ref], 1, 2), n[..., None])[..., 0]
         return a / np.linalg.norm(a, axis=1, keepdims=True)
 
-    def mean_axis_field(self, off, M, sig):
+    def mean_axis_field(self, off, M, sig, tilt=None):
         """The noise-weighted mean calibrated field along the turning axis (W,) nT."""
         w = 1.0 / sig**2
         xm = np.einsum("n,nsa->sa", self.epoch_weights, self._x) / self.n_eff
         b = np.einsum("wsab,wsb->wsa", M, xm[None] - off)
         bbar = np.einsum("ws,wsa->wa", w, b) / w.sum(axis=1, keepdims=True)
-        return np.einsum("wa,wa->w", self.axis(M), bbar)
+        return np.einsum("wa,wa->w", self.axis(M, tilt), bbar)
 
     # ----------------------------------------------------------------- densities
     def log_prior(self, off, M, sig, F):
@@ -374,10 +394,11 @@ class ExactModel(CentredModel):
         f = F / self.F0 if self.free_field else np.ones(len(beta))
         return f**2 - (beta / self.F0) ** 2
 
-    def log_likelihood(self, off, M, sig, F, beta=None):
+    def log_likelihood(self, off, M, sig, F, beta=None, tilt=None):
         """Exact log likelihood (up to a constant) from the moments, per walker.
 
-        Planar (``beta`` given): the mean field's component along the axis is
+        Planar (``beta`` given; ``tilt`` the axis' (W, 2), none by default): the mean
+        field's component along the axis is
         ``N(beta, 1/W)`` and its radial residual across the axis,
         ``(|bbar_h|^2 - B_h^2) / 2 B_h`` (``F_k / Fbar`` times it with ``F_ref``),
         ``N(0, 1/W)``; both are quadratic forms in the same moments.
@@ -414,7 +435,7 @@ class ExactModel(CentredModel):
             c[:, 0] = 0.0
         fh = None
         ax = 0.0
-        a = self.axis(M) if beta is not None else None
+        a = self.axis(M, tilt) if beta is not None else None
         prec = None if self.noise_frame != "raw" else self._scalar_precisions(Ptot, a)
         if beta is not None:
             JG = G.copy()
@@ -466,9 +487,12 @@ class ExactModel(CentredModel):
         if ok.any():
             k = np.flatnonzero(ok)
             beta = th[k, -1] if self.planar else None
+            tilt = th[k][:, self.tilt_index] if self.planar else None
             with np.errstate(all="ignore"):
-                out[k] = (self.log_likelihood(off[k], M[k], sig[k], F[k], beta)
+                out[k] = (self.log_likelihood(off[k], M[k], sig[k], F[k], beta, tilt)
                           + self.log_prior(off[k], M[k], sig[k], F[k]))
+                if self.planar:
+                    out[k] -= 0.5 * np.sum((tilt / TILT_SD_RAD) ** 2, axis=1)
         out[~np.isfinite(out)] = -np.inf
         return out if np.ndim(theta) == 2 else float(out[0])
 
@@ -512,7 +536,8 @@ class ExactModel(CentredModel):
                     ..., None])[..., 0]
                 dv = b - bbar[:, :, None]
                 rel = -0.5 * np.einsum("n,wnsa,wsab,wnsb->w", om, dv, P, dv)
-                prec = self._scalar_precisions(Ptot, self.axis(M) if self.planar else None)
+                prec = self._scalar_precisions(Ptot, self.axis(M, self.tilt(th[sl]))
+                                               if self.planar else None)
             else:
                 bbar = np.einsum("ws,wnsa->wna", w, b) / Wt[:, None, None]
                 dev = np.sum((b - bbar[:, :, None]) ** 2, axis=3)
@@ -523,7 +548,7 @@ class ExactModel(CentredModel):
             with np.errstate(all="ignore"):
                 if self.planar:
                     bb = th[sl, -1][:, None] / self.F0
-                    z = np.einsum("wa,wna->wn", self.axis(M), bbar)
+                    z = np.einsum("wa,wna->wn", self.axis(M, self.tilt(th[sl])), bbar)
                     fh = np.sqrt(self._fh2(F, th[sl, -1]))
                     rho2 = np.sum(bbar**2, axis=2) - z**2
                     den = 2.0 * fh[:, None] * (1.0 if self.free_field else fk)
@@ -536,6 +561,8 @@ class ExactModel(CentredModel):
             with np.errstate(all="ignore"):
                 v = (rel + scal + self.n_eff * logdet.sum(axis=1) + self._norm(s, Wt, F, fh, prec)
                      + self.log_prior(off, M, sig, F))
+                if self.planar:
+                    v = v - 0.5 * np.sum((self.tilt(th[sl]) / TILT_SD_RAD) ** 2, axis=1)
                 if self.direction == "acg":
                     v = v + acg_profile(bbar, om, iters=1000, tol=1e-13)[0]
                 elif self.direction == "conditional":

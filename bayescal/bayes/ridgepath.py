@@ -58,11 +58,14 @@ def ridge_start_fit(model, exact, imp, phi_map, rounds=10):
     if k_best != 0:   # the moments about the start (far from a poor centre they round badly)
         o, Mb, _, _ = model.unpack(best[None])
         model = model.recentred(o[0], Mb[0])
-    if cov is None or cov.shape[0] != model.ndim - model.planar or not np.all(np.isfinite(cov)):
+    extra = model.ndim - exact.ndim      # a planar model's axis tilt and beta
+    if cov is None or cov.shape[0] != exact.ndim or not np.all(np.isfinite(cov)):
         cov = np.diag(np.maximum(1e-6, 1e-4 * np.abs(best[:exact.ndim])) ** 2)
-    if model.planar:
-        cov = np.pad(cov, ((0, 1), (0, 1)))
+    if extra:
+        cov = np.pad(cov, ((0, extra), (0, extra)))
         cov[-1, -1] = float(np.mean(sig)) ** 2
+        # the tilt: about the noise over the circle's radius, per epoch
+        cov[-3:-1, -3:-1] = np.eye(2) * 10.0 * float(np.mean(sig) / F0) ** 2 / model.n_eff
     with np.errstate(all="ignore"):
         rf = fit(RidgeModel(model, best), best, cov)
         lp = rf.log_prob(rf.z_mode[None])[0]
@@ -188,7 +191,8 @@ def along_scale_symmetry(model, theta, log_h):
     """
     off, M, sig, F = model.unpack(theta[None])
     beta = float(theta[-1])
-    a = model.axis(M)[0]
+    tilt = model.tilt(theta)
+    a = model.axis(M, tilt)[0]
     Bh2 = float(F[0] ** 2 - beta**2)
     out = []
     for lh in np.atleast_1d(log_h):
@@ -201,7 +205,7 @@ def along_scale_symmetry(model, theta, log_h):
         d = b2 - h * beta
         da = np.linalg.solve(M[0], np.broadcast_to(a, off[0].shape)[..., None])[..., 0]
         o2 = off[0] - (d / h) * da        # M^-1 a per sensor
-        out.append(model.pack(o2, h * M[0], h * sig[0], F[0], beta=b2))
+        out.append(model.pack(o2, h * M[0], h * sig[0], F[0], beta=b2, tilt=tilt))
     return np.array(out)
 
 

@@ -107,7 +107,8 @@ def units_check(magnitude, expected, what, refuse_factor=REFUSE_FACTOR,
     guess = unit_guess(ratio)
     msg = (f"{what} has a median field of {med:.4g} nT against {expected_what} of "
            f"{expected:.5g} nT ({ratio:.3g} times it)"
-           + (f": is it in {guess}?" if guess else ": wrong units or scale?"))
+           + (f": is it in {guess}?" if guess else
+              ": wrong units or scale, or an offset (hard iron) of the field's size?"))
     return Finding("refuse" if off >= refuse_factor else "warn", what, ratio, msg)
 
 

@@ -329,3 +329,45 @@ def test_planar_fit_holds_the_scale_symmetry_width(ring_planar, monkeypatch):
     d = rf.z_of(rf.ridge.from_exact(th_true[None]))[0] - rf.z_mode
     # (chi-square with ~100 degrees of freedom: ~10^2; it was ~1,900^2)
     assert float(d @ np.linalg.solve(rf.cov_z, d)) < 20.0**2
+
+
+def test_planar_turning_axis_is_sampled_not_plugged_in(cross):
+    """The reference's plane normal estimated from its readings is off by about its noise
+    over the circle's radius, as much as the other sensors' tilts are determined (on
+    planar/3000/fluxgate/ring8 of the honesty study that put the truth 9 sds out along a
+    sensor's z row). The tilt is a parameter: at the truth, its conditional posterior
+    holds the true axis; the plug-in value (no tilt) it does not."""
+    from bayescal.bayes.ridge import planar_normal
+    far, near = [], []
+    for seed in range(3):
+        s = simulate(cross, n=3000, noise_nT=1.0, attitudes="planar", seed=seed)
+        x = s.recording.stacked(cross.names)
+        ref = cross.ref_index
+        n = planar_normal(x, ref, np.ones(len(x)))
+        d = s.true_fields[:, ref] - s.true_fields[:, ref].mean(axis=0)
+        nt = s.truth.matrices[ref].T @ np.linalg.eigh(d.T @ d)[1][:, 0]
+        nt = np.sign(nt @ n) * nt / np.linalg.norm(nt)
+        ex = ExactModel(x, np.full(len(x), cross.field.total()), ref,
+                        (s.truth.offsets, s.truth.matrices), False,
+                        (cross.field.total(), 20.0), [priors_for("fluxgate")] * 4,
+                        planar_normal=n)
+        t_true = ex._tb @ nt / (n @ nt)
+        th = ex.pack(s.truth.offsets, s.truth.matrices, s.truth.noise)
+
+        def lp(t, th=th, ex=ex):
+            q = np.repeat(th[None], len(t), axis=0)
+            q[:, ex.tilt_index] = t
+            return ex.log_prob(q)
+
+        h, E = 1e-7, np.eye(2) * 1e-7
+        pts = [E[i] * a + E[j] * b for i in range(2) for j in range(2)
+               for a in (1, -1) for b in (1, -1)]
+        v = lp(np.array(pts)).reshape(2, 2, 2, 2)
+        H = (v[:, :, 0, 0] - v[:, :, 0, 1] - v[:, :, 1, 0] + v[:, :, 1, 1]) / (4 * h * h)
+        g = (lp(E) - lp(-E)) / (2 * h)
+        mode = -np.linalg.solve(H, g)
+        P = -H                                   # the tilt's conditional precision
+        near.append(float(np.sqrt((t_true - mode) @ P @ (t_true - mode))))
+        far.append(float(np.sqrt(mode @ P @ mode)))
+    assert max(near) < 3.0                 # measured 0.18, 1.47, 1.00
+    assert max(far) > 5.0                  # the plug-in: 3.4, 8.5, 2.1 sds from the mode

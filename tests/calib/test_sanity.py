@@ -22,7 +22,8 @@ def test_units_check_levels():
     assert f.level == "refuse" and "uT" in f.message and "sensor s1" in f.message
     assert abs(f.ratio - 1e-3) < 1e-9
     assert units_check(np.full(50, 54000.0 * 1e26), F, "s").level == "refuse"
-    assert units_check(np.full(50, 54000.0 * 2.0), F, "s").level == "warn"
+    w = units_check(np.full(50, 54000.0 * 2.0), F, "s")
+    assert w.level == "warn" and "hard iron" in w.message   # a MEMS offset can do this too
     assert units_check(np.full(50, 0.54), F, "F_ref").message.count("gauss") == 1
     assert unit_guess(1.0) == ""
 
