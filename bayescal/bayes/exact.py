@@ -48,8 +48,10 @@ poor attitude coverage leaves, e.g. ``k_z (x_z - O_z)`` on a turntable, are
 straight lines for the sampler, not hyperbolas), the matrix (reference: its
 six upper-triangular entries with the three diagonal ones as logs; every other
 sensor: nine entries), the log noise sd; the total field F (nT) when it is not
-recorded per epoch. Priors are those of :class:`bayescal.bayes.priors.Priors`
-on the physical quantities (with the Jacobians of the log diagonal and of c_i).
+recorded per epoch; on a planar turn, last, the turning axis' tilt from the
+reference's estimated plane normal (two angles) and the field's component beta along
+the axis. Priors are those of :class:`bayescal.bayes.priors.Priors` on the physical
+quantities (with the Jacobians of the log diagonal and of c_i).
 """
 
 from __future__ import annotations

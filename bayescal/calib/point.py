@@ -24,8 +24,10 @@ import numpy as np
 
 __all__ = ["PointChoice", "choose_point", "point_warning", "ridge_point"]
 
-#: The mean's residual may exceed a typical (median) draw's by this factor.
-TOL = 1.1
+#: The mean's residual may exceed a typical (median) draw's by this factor. On the ridge the
+#: mean's residual is below a draw's (a draw adds its own spread); 1.1 kept a planar array's
+#: mean a few per cent off the ridge (held-out field 1.04-1.12 against 1.00 for the truth).
+TOL = 1.02
 
 
 @dataclass

@@ -73,3 +73,26 @@ def test_without_densities_the_median_draw():
     assert ridge_point(mean, draws, None).index == 1
     assert ridge_point(mean, draws, np.array([0.0, 5.0, 1.0])).index == 1
     assert ridge_point(np.array([1.0, 1.0]), draws, None).index is None
+
+
+def test_planar_array_point_is_at_the_true_calibrations_residual(cross_array):
+    """On a planar turn of the cross the posterior mean lies a few per cent off the ridge
+    (held-out total field 1.04-1.12 nT per sensor against the true calibration's 1.00,
+    seed 10): the point calibration is then a draw, at the truth's residual on a fresh
+    turn of the same kind."""
+    from bayescal.pipeline import calibrate
+    from bayescal.simulate import simulate
+
+    opts = dict(n=1000, noise_nT=1.0, attitudes="planar")
+    sim = simulate(cross_array, seed=10, **opts)
+    cal, _ = calibrate(sim.recording, cross_array, method="bayes", seed=0, max_seconds=60)
+    pe = cal.diagnostics["point_estimate"]
+    fresh = simulate(cross_array, seed=9999, errors=sim.errors, **opts)
+    x = fresh.recording.stacked(cross_array.names)
+
+    def rms(b, F):
+        return np.sqrt(np.mean((np.linalg.norm(b, axis=2) - F) ** 2, axis=0))
+
+    got = rms(cal.correct(x), pe.get("field_total_nT", cal.field_total["mean"]))
+    truth = rms(sim.truth.correct(x), cross_array.field.total())
+    assert np.all(got < 1.03 * truth), (got, truth)
