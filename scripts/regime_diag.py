@@ -88,6 +88,7 @@ def main(argv=None):
             r = V.one_case((att, int(n), kind, arr), k, args.seed, max_seconds=args.max_seconds,
                            **V.engine_options(args))
             d = CAP.get("diag", {})
+            det = V._pool([r], "determined")
             print(json.dumps({
                 "regime": reg, "k": k, "error": r.get("error"), "converged": r.get("converged"),
                 "seconds": r.get("seconds"), "offsets": V._pct(V._pool([r], "offsets")),
@@ -99,8 +100,7 @@ def main(argv=None):
                          for k in ("checked", "significant", "z_max")},
                 "z_offsets": round(V._zrms([r], "offsets"), 2),
                 "z_matrix": round(V._zrms([r], "matrix"), 2),
-                "determined": (V._pct(V._pool([r], "determined")) + f" of "
-                               f"{V._pool([r], 'determined')[1]}"),
+                "determined": f"{V._pct(det)} of {det[1]}",
                 "z_determined": round(V._zrms([r], "determined"), 2),
                 "z_off": [round(z, 2) for z in r.get("offsets", {}).get("z", [])],
                 "z_mat": [round(z, 2) for z in r.get("matrix", {}).get("z", [])],

@@ -184,12 +184,12 @@ def determined_z(D_off, D_mat, truth, ref, priors, ratio=DETERMINED):
     """The truth's z-scores along the directions the data determine, for one array.
 
     Offsets and matrix entries (the reference's upper triangle) in units of their prior
-    sds; the draws' covariance ``C`` there is diagonalised, and its eigenvectors (from the
-    even draws) whose posterior sd (from the odd draws) is below ``ratio`` prior sds are
-    the determined combinations (the
-    others are the prior's, where a truth drawn from the narrower hardware ranges sits
-    well inside the interval by design). Returns ``{"z": [...], "inside": [...]}`` with
-    ``inside`` for the central 90 % (|z| < 1.645), or None without the priors.
+    sds; the draws' covariance there is diagonalised, and its eigenvectors (from the even
+    draws) whose posterior sd (from the odd draws) is below ``ratio`` prior sds are the
+    determined combinations (the others are the prior's, where a truth drawn from the
+    narrower hardware ranges sits well inside the interval by design). Returns
+    ``{"z": [...], "inside": [...]}`` with ``inside`` for the central 90 % (|z| < 1.645),
+    or None without the priors.
     """
     if any(p is None for p in priors):
         return None

@@ -164,8 +164,7 @@ class ExactModel(CentredModel):
             self.normal = np.asarray(planar_normal, float) / np.linalg.norm(planar_normal)
             # two unit vectors across the normal: the tilt's directions
             self._tb = np.linalg.svd(self.normal[None])[2][1:]
-            self.tilt_index = np.arange(self.ndim, self.ndim + 2)
-            self.beta_index = self.ndim + 2
+            self.tilt_index = np.arange(self.ndim, self.ndim + 2)   # then beta, last
             self.ndim += 3
             self.names += ["axis tilt 1 (rad)", "axis tilt 2 (rad)",
                            "beta_nT (field along the turning axis)"]
@@ -319,6 +318,12 @@ class ExactModel(CentredModel):
     def tilt(self, theta):
         """The turning axis' tilt (W, 2) of parameter vectors (W, ndim)."""
         return np.atleast_2d(theta)[:, self.tilt_index]
+
+    def _tilt_log_prior(self, th):
+        """The tilt's log prior (W,) of a planar model's parameter vectors; 0 otherwise."""
+        if not self.planar:
+            return 0.0
+        return -0.5 * np.sum((self.tilt(th) / TILT_SD_RAD) ** 2, axis=1)
 
     def axis(self, M, tilt=None):
         """The turning axis in the output frame, ``M_ref^-T n / |.|`` (W, 3).
@@ -489,12 +494,11 @@ class ExactModel(CentredModel):
         if ok.any():
             k = np.flatnonzero(ok)
             beta = th[k, -1] if self.planar else None
-            tilt = th[k][:, self.tilt_index] if self.planar else None
+            tilt = self.tilt(th[k]) if self.planar else None
             with np.errstate(all="ignore"):
                 out[k] = (self.log_likelihood(off[k], M[k], sig[k], F[k], beta, tilt)
-                          + self.log_prior(off[k], M[k], sig[k], F[k]))
-                if self.planar:
-                    out[k] -= 0.5 * np.sum((tilt / TILT_SD_RAD) ** 2, axis=1)
+                          + self.log_prior(off[k], M[k], sig[k], F[k])
+                          + self._tilt_log_prior(th[k]))
         out[~np.isfinite(out)] = -np.inf
         return out if np.ndim(theta) == 2 else float(out[0])
 
@@ -528,6 +532,7 @@ class ExactModel(CentredModel):
             s = sig / self.F0
             w = 1.0 / s**2
             Wt = w.sum(axis=1)
+            a = self.axis(M, self.tilt(th[sl])) if self.planar else None
             b = np.einsum("wsab,wnsb->wnsa", M, x[None] - off[:, None]) / self.F0
             prec = None
             if self.noise_frame == "raw":
@@ -538,8 +543,7 @@ class ExactModel(CentredModel):
                     ..., None])[..., 0]
                 dv = b - bbar[:, :, None]
                 rel = -0.5 * np.einsum("n,wnsa,wsab,wnsb->w", om, dv, P, dv)
-                prec = self._scalar_precisions(Ptot, self.axis(M, self.tilt(th[sl]))
-                                               if self.planar else None)
+                prec = self._scalar_precisions(Ptot, a)
             else:
                 bbar = np.einsum("ws,wnsa->wna", w, b) / Wt[:, None, None]
                 dev = np.sum((b - bbar[:, :, None]) ** 2, axis=3)
@@ -550,7 +554,7 @@ class ExactModel(CentredModel):
             with np.errstate(all="ignore"):
                 if self.planar:
                     bb = th[sl, -1][:, None] / self.F0
-                    z = np.einsum("wa,wna->wn", self.axis(M, self.tilt(th[sl])), bbar)
+                    z = np.einsum("wa,wna->wn", a, bbar)
                     fh = np.sqrt(self._fh2(F, th[sl, -1]))
                     rho2 = np.sum(bbar**2, axis=2) - z**2
                     den = 2.0 * fh[:, None] * (1.0 if self.free_field else fk)
@@ -562,9 +566,7 @@ class ExactModel(CentredModel):
             _, logdet = np.linalg.slogdet(M)
             with np.errstate(all="ignore"):
                 v = (rel + scal + self.n_eff * logdet.sum(axis=1) + self._norm(s, Wt, F, fh, prec)
-                     + self.log_prior(off, M, sig, F))
-                if self.planar:
-                    v = v - 0.5 * np.sum((self.tilt(th[sl]) / TILT_SD_RAD) ** 2, axis=1)
+                     + self.log_prior(off, M, sig, F) + self._tilt_log_prior(th[sl]))
                 if self.direction == "acg":
                     v = v + acg_profile(bbar, om, iters=1000, tol=1e-13)[0]
                 elif self.direction == "conditional":

@@ -65,7 +65,8 @@ def ridge_start_fit(model, exact, imp, phi_map, rounds=10):
         cov = np.pad(cov, ((0, extra), (0, extra)))
         cov[-1, -1] = float(np.mean(sig)) ** 2
         # the tilt: about the noise over the circle's radius, per epoch
-        cov[-3:-1, -3:-1] = np.eye(2) * 10.0 * float(np.mean(sig) / F0) ** 2 / model.n_eff
+        t = model.tilt_index
+        cov[t[:, None], t] = np.eye(2) * 10.0 * float(np.mean(sig) / F0) ** 2 / model.n_eff
     with np.errstate(all="ignore"):
         rf = fit(RidgeModel(model, best), best, cov)
         lp = rf.log_prob(rf.z_mode[None])[0]
