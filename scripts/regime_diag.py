@@ -11,10 +11,9 @@ Usage::
     python scripts/regime_diag.py planar/3000/fluxgate/ring8 sphere/300/fluxgate/cross4 --k 0
     CALNOISE=1 python scripts/regime_diag.py planar/3000/mems/cross4   # noise in the
         # calibrated frame (the likelihood's assumption) instead of in raw counts
-    RAWNOISE=1 python scripts/regime_diag.py planar/3000/mems/cross4   # the likelihood
-        # with raw-axis noise on planar turns too (engine.PLANAR_NOISE_FRAME = "raw")
     CALFRAME=1 python scripts/regime_diag.py tilt10/3000/mems/cross4   # the likelihood
-        # with calibrated-frame noise off planar turns too (the default before session 6)
+        # with calibrated-frame noise everywhere, planar turns included (ExactModel.NOISE_FRAME;
+        # the default before session 6; raw-axis noise, the default, needs no switch)
 """
 
 from __future__ import annotations
@@ -72,10 +71,6 @@ def main(argv=None):
                    help="the bias check (default: the pipeline's)")
     args = p.parse_args(argv)
     V.bayescal.calibrate = _capturing
-    if os.environ.get("RAWNOISE"):
-        import bayescal.bayes.engine as E
-        from bayescal.bayes.exact import ExactModel
-        ExactModel.NOISE_FRAME = E.PLANAR_NOISE_FRAME = "raw"
     if os.environ.get("CALFRAME"):
         from bayescal.bayes.exact import ExactModel
         ExactModel.NOISE_FRAME = "calibrated"
@@ -104,7 +99,8 @@ def main(argv=None):
                 "z_determined": round(V._zrms([r], "determined"), 2),
                 "z_off": [round(z, 2) for z in r.get("offsets", {}).get("z", [])],
                 "z_mat": [round(z, 2) for z in r.get("matrix", {}).get("z", [])],
-                "path": d.get("posterior_path"), "khat": d.get("psis_khat"),
+                "path": d.get("posterior_path"), "proposal": d.get("psis_proposal"),
+                "khat": d.get("psis_khat"),
                 "khat_collapsed": d.get("psis_khat_collapsed"), "psis_ess": d.get("psis_ess"),
                 "rhat": d.get("rhat_max"),
                 "walkers": d.get("walkers"), "steps": d.get("steps"),

@@ -127,7 +127,8 @@ def one_case(regime, k, seed, give_type=False, max_seconds=60.0, n_draws=300, **
     out["seconds"] = round(time.perf_counter() - t0, 2)
     d = cal.diagnostics
     out.update(converged=bool(d.get("converged")), rhat_max=d.get("rhat_max"),
-               ess_bulk_min=d.get("ess_bulk_min"))
+               ess_bulk_min=d.get("ess_bulk_min"), path=d.get("posterior_path"),
+               proposal=d.get("psis_proposal"), khat=d.get("psis_khat"))
     chosen = d.get("sensor_type_chosen") or {}
     out["type_chosen"] = sorted({v.get("sensor_type") for v in chosen.values()})
     out["prior_conflicts"] = len(d.get("prior_conflicts") or [])

@@ -180,6 +180,13 @@ class ConditionalDirections:
         self.v = xa.mean(axis=1)
         self.vn = np.linalg.norm(self.v, axis=1)
         self.w = np.asarray(weights, float)
+        # per-epoch monomials: |K^-1 (v - d)|^2 and vhat . d are then one matrix product
+        # per walker block (the quadratic form's coefficients times these)
+        iu = np.triu_indices(3)
+        self._iu, self._mult = iu, np.where(iu[0] == iu[1], 1.0, 2.0)
+        self._quad = np.hstack([self.v[:, iu[0]] * self.v[:, iu[1]], self.v,
+                                np.ones((len(self.v), 1))])           # (N, 10)
+        self._vhat = self.v / self.vn[:, None]
 
     def maps(self, off, M):
         """``K`` (W, 3, 3) and ``d`` (W, 3) of calibrations (W, S, 3), (W, S, 3, 3)."""
@@ -188,20 +195,29 @@ class ConditionalDirections:
         return K, d
 
     def log_density(self, off, M):
-        """``-sum_k w_k log J_k`` per walker (W,), up to a constant."""
+        """``-sum_k w_k log J_k`` per walker (W,), up to a constant.
+
+        ``|f_k|^2 = (v_k - d)^T P (v_k - d)`` with ``P = K^-T K^-1`` is expanded in the
+        epochs' monomials (``v v^T``, ``v``, 1), so each walker's per-epoch terms come
+        from two matrix products (agrees with the direct form to rounding: the tests).
+        """
         K, d = self.maps(off, M)
         Wn, N = K.shape[0], len(self.v)
+        Ki = np.linalg.inv(K)
+        P = np.swapaxes(Ki, 1, 2) @ Ki                                  # (W, 3, 3)
+        Pd = np.einsum("wab,wb->wa", P, d)
+        coef = np.hstack([P[:, self._iu[0], self._iu[1]] * self._mult, -2.0 * Pd,
+                          np.einsum("wa,wa->w", d, Pd)[:, None]])       # (W, 10)
+        _, ld = np.linalg.slogdet(K)
         out = np.empty(Wn)
         step = max(1, BLOCK // max(N, 1))
         for b0 in range(0, Wn, step):
             sl = slice(b0, b0 + step)
-            r = self.v[None] - d[sl, None]                           # (W, N, 3)
-            f = r @ np.swapaxes(np.linalg.inv(K[sl]), 1, 2)           # K^-1 (v_k - d)
-            _, ld = np.linalg.slogdet(K[sl])
+            q = coef[sl] @ self._quad.T                                 # |f_k|^2 (W, N)
+            lin = self.vn[None] - d[sl] @ self._vhat.T                  # |v_k| - vhat_k . d
             with np.errstate(all="ignore"):
-                logj = (np.log(self.vn[None] - (d[sl] @ self.v.T) / self.vn[None])
-                        - ld[:, None] - 1.5 * np.log(np.sum(f * f, axis=2)))
-            out[sl] = -(logj @ self.w)
+                logj = np.log(lin) - 1.5 * np.log(q)
+            out[sl] = ld[sl] * self.w.sum() - logj @ self.w
         return out
 
 

@@ -31,8 +31,6 @@ from bayescal.bayes.ridge import planar_normal
 from bayescal.bayes.ridgepath import ridge_mcmc
 from bayescal.bayes.sampler import (
     LaplaceProposal,
-    SamplerResult,
-    _diagnostics,
     laplace,
     run_until_converged,
     unsettled_warnings,
@@ -46,7 +44,6 @@ __all__ = ["PosteriorResult", "robust_weights", "sample_posterior"]
 NU = 4.0            # Student-t degrees of freedom of the robust weights
 OUTLIER_P = 1e-4    # an epoch is an outlier when its residual is this improbable
 FAMILY_P = 0.01     # ... and, over the recording, at most this probable for some clean epoch
-PLANAR_NOISE_FRAME = "raw"   # a planar turn's noise frame (method.md section 9)
 
 
 def robust_weights(e2, dof, nu=NU, p=None, max_fraction=0.2):
@@ -273,27 +270,24 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
                 use_collapsed = True
         exact = model if rf is None else rf.ridge.exact   # (recentred: the same density)
     if use_collapsed:
-        n_out = 4 * (min(4000, len(imp.theta)) // 4)
-        idx = imp.resample(n_out, rng)
-        th = imp.theta[idx].reshape(4, n_out // 4, -1)
-        draws, extra = _expand_exact(exact, th)
-        rhat, ess_b, ess_t, mrel = _diagnostics(draws)
-        res = SamplerResult(
-            draws=draws, log_prob=imp.log_p[idx].reshape(4, -1), converged=True,
-            rhat_max=float(np.nanmax(rhat)), ess_bulk_min=min(imp.ess, float(np.nanmin(ess_b))),
-            ess_tail_min=min(imp.ess, float(np.nanmin(ess_t))),
-            mcse_rel_max=float(max(np.nanmax(mrel), 1.0 / np.sqrt(imp.ess))), tau_max=1.0,
-            steps=0, burn=0, thin=1, acceptance=float("nan"),
-            seconds=time.perf_counter() - t0, worst=pnames[int(np.nanargmax(rhat))],
-            extra=extra)
-        return res, imp, "psis"
+        return imp.sampler_result(lambda th: _expand_exact(exact, th), pnames, rng, t0), imp, \
+            "psis"
     if rf is not None:
         # the walkers start from the weighted draws (dispersed as the posterior, not a ball)
         nw = opts.get("nwalkers") or max(64, 2 * exact.ndim + 2)
         nw += nw % 2
         fin = np.isfinite(imp.log_p)
         p0 = zdraws[imp.resample(nw, rng, replace=False)] if fin.sum() >= nw else None
-        return ridge_mcmc(rf, exact, pnames, seed, opts, t0, _expand_exact, p0=p0), imp, "mcmc"
+        res, imp_w = ridge_mcmc(rf, exact, pnames, seed, opts, t0, _expand_exact, p0=p0,
+                                rng=rng, n_importance=n_importance, adapt=path != "mcmc",
+                                khat=imp.khat)
+        if imp_w is None:
+            return res, imp, "mcmc"
+        # PSIS accepted a Student-t fitted to the walkers (bayescal.bayes.ridgepath)
+        imp_w.collapsed = imp.collapsed
+        out = imp_w.sampler_result(lambda th: _expand_exact(exact, th), pnames, rng, t0)
+        out.steps = res.steps
+        return out, imp_w, "psis"
     nd = exact.ndim
     nw = opts.get("nwalkers") or max(64, 2 * nd + 2)
     nw += nw % 2
@@ -524,11 +518,10 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
     exact = ExactModel(x, F, ref, (off, M), free, fprior, priors, epoch_weights=weights,
                        direction=direction_density(direction, x, off, M, c["sig"]))
     normal = planar_normal(x, ref, weights)
-    # a planar turn's field model, noise frame PLANAR_NOISE_FRAME (raw: the column along each
+    # a planar turn's field model, with the class's noise frame (raw: the column along each
     # sensor's plane normal is the prior's alone, as the data leave it; method.md section 9)
     model = exact if normal is None else ExactModel(x, F, ref, (off, M), free, fprior, priors,
-                                                    epoch_weights=weights, planar_normal=normal,
-                                                    noise_frame=PLANAR_NOISE_FRAME)
+                                                    epoch_weights=weights, planar_normal=normal)
     pnames = ([f"log_noise[{s}]" for s in names] + (["field"] if free else [])
               + [f"offset[{s},{a}]" for s in names for a in "xyz"]
               + [f"matrix[{s},{r}{c}]" for s in names for r in "xyz" for c in "xyz"])
@@ -569,7 +562,8 @@ def sample_posterior(x, F, array, ls, f_source="value", seed=0, progress=False, 
                                               else None),
         "psis_khat_threshold": round(imp.threshold, 3), "psis_ess": round(imp.ess, 1),
         "psis_draws": len(imp.theta),
-        "psis_proposal": "collapsed" if imp.collapsed is None else "ridge",
+        "psis_proposal": ("walkers" if imp.adapted is not None else
+                          "collapsed" if imp.collapsed is None else "ridge"),
         "psis_khat_collapsed": (None if imp.collapsed is None or not np.isfinite(imp.collapsed.khat)
                                 else round(imp.collapsed.khat, 3)),
         "field_model": "planar" if model.planar else "sphere",

@@ -80,6 +80,9 @@ class ImportanceResult:
         Draws of the noise sds whose conditional was not defined (dropped).
     collapsed : ImportanceResult or None
         When these are the ridge fit's draws: the collapsed Gaussian's check that failed.
+    adapted : SamplerResult or None
+        When the proposal is a Student-t fitted to emcee's walkers
+        (:func:`bayescal.bayes.ridgepath.walkers_fit`): the run that placed it.
     """
 
     theta: np.ndarray
@@ -91,6 +94,7 @@ class ImportanceResult:
     ess: float
     n_failed: int
     collapsed: object = None
+    adapted: object = None
 
     @property
     def ok(self):
@@ -109,6 +113,31 @@ class ImportanceResult:
         d = th - mean
         cov = (d * w[:, None]).T @ d
         return mean, cov
+
+    def sampler_result(self, expand, names, rng, t0, n=4000):
+        """The posterior's draws as a converged run: at most ``n`` resampled, as 4 chains.
+
+        ``expand`` maps the draws (4, n / 4, ndim) to (full draws, extra), as the
+        sampler's; R-hat, ESS and MCSE are the resampled draws' (the ESS at most the
+        importance ESS). ``t0`` is when the posterior's computation started.
+        """
+        import time
+
+        from bayescal.bayes.sampler import SamplerResult, _diagnostics
+
+        n_out = 4 * (min(n, len(self.theta)) // 4)
+        idx = self.resample(n_out, rng)
+        draws, extra = expand(self.theta[idx].reshape(4, n_out // 4, -1))
+        rhat, ess_b, ess_t, mrel = _diagnostics(draws)
+        return SamplerResult(
+            draws=draws, log_prob=self.log_p[idx].reshape(4, -1), converged=True,
+            rhat_max=float(np.nanmax(rhat)),
+            ess_bulk_min=min(self.ess, float(np.nanmin(ess_b))),
+            ess_tail_min=min(self.ess, float(np.nanmin(ess_t))),
+            mcse_rel_max=float(max(np.nanmax(mrel), 1.0 / np.sqrt(self.ess))), tau_max=1.0,
+            steps=0, burn=0, thin=1, acceptance=float("nan"),
+            seconds=time.perf_counter() - t0, worst=names[int(np.nanargmax(rhat))],
+            extra=extra)
 
     def resample(self, n, rng, replace=True):
         """Indices of ``n`` draws resampled with the weights (systematic when with replacement)."""

@@ -3,7 +3,8 @@
 :func:`ridge_start_fit` finds the mode of the exact posterior in the ridge
 coordinates of :mod:`bayescal.bayes.ridge` from the best of several starts
 (moments re-taken about the start and the mode), :func:`ridge_mcmc` runs emcee
-in the whitened coordinates when PSIS does not accept the fit.
+in the whitened coordinates when PSIS does not accept the fit (first in rounds whose
+walkers place a Student-t that PSIS checks in turn).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from bayescal.bayes.planarseed import planar_map_seed
 from bayescal.bayes.ridge import RidgeModel, fit
 from bayescal.bayes.sampler import LaplaceProposal, run_until_converged
 
-__all__ = ["along_scale_symmetry", "ridge_mcmc", "ridge_start_fit"]
+__all__ = ["along_scale_symmetry", "ridge_mcmc", "ridge_start_fit", "walkers_fit"]
 
 
 def ridge_start_fit(model, exact, imp, phi_map, rounds=10):
@@ -249,11 +250,68 @@ def _exact_cov(rf):
     return J @ rf.cov_z @ J.T
 
 
-def ridge_mcmc(rf, exact, pnames, seed, opts, t0, expand_exact, p0=None):
-    """Emcee in the whitened ridge coordinates, a Student-t independence move from the fit."""
+#: Rounds of emcee whose walkers are fitted by a Student-t that PSIS checks, before the last
+#: round runs emcee to convergence with that fit as its independence proposal.
+ADAPT_ROUNDS = 2
+#: The fitted Student-t's scale over the walkers' covariance (tails a little wider than the
+#: draws': on tilt10/3000/mems/ring8 1.1 gave k-hat 0.50-0.56 where 1.0 gave 0.69-0.79).
+ADAPT_INFLATE = 1.1
+
+
+def walkers_fit(rf, phi, inflate=ADAPT_INFLATE):
+    """The ridge fit with its Gaussian replaced by the walkers' mean and covariance.
+
+    ``phi`` (walkers, draws, n) are whitened draws of an emcee run (after its burn-in).
+    Returns a :class:`~bayescal.bayes.ridge.RidgeFit` whose ``z_mode`` and ``cov_z`` are
+    the draws' mean and covariance (times ``inflate**2``, eigenvalues floored), or None
+    with fewer finite draws than twice the dimension. Its ``z_mode`` is a proposal's
+    centre, not a mode.
+    """
+    import dataclasses
+
+    n = phi.shape[-1]
+    flat = np.asarray(phi, float).reshape(-1, n)
+    flat = flat[np.all(np.isfinite(flat), axis=1)]
+    if len(flat) < 2 * n:
+        return None
+    cov = np.cov(flat.T) * inflate**2
+    w, v = np.linalg.eigh(0.5 * (cov + cov.T))
+    if not np.all(np.isfinite(w)) or w.max() <= 0:
+        return None
+    cov = (v * np.maximum(w, 1e-6 * w.max())) @ v.T
+    return dataclasses.replace(rf, z_mode=flat.mean(axis=0), cov_z=0.5 * (cov + cov.T))
+
+
+def ridge_mcmc(rf, exact, pnames, seed, opts, t0, expand_exact, p0=None, rng=None,
+               n_importance=4000, adapt=True, khat=np.inf):
+    """Emcee in the whitened ridge coordinates, a Student-t independence move from the fit.
+
+    With ``adapt`` (and ``rng``), up to :data:`ADAPT_ROUNDS` shorter rounds first (a
+    quarter of the budget left and at most 2000 steps each; a round that converges is the
+    result): each
+    fits a Student-t to its walkers' draws (:func:`walkers_fit`) and checks it by PSIS on
+    fresh draws (:func:`bayescal.bayes.ridge.importance`, as the ridge fit itself was
+    checked). When the check passes, those weighted draws are the posterior (the walkers
+    only placed the proposal, as Pathfinder's approximation does for its PSIS: Zhang et al.
+    2022); when it fails the fit becomes the next round's independence proposal, and the
+    rounds' draws are discarded as burn-in. The last round runs to convergence with a
+    fixed proposal, so its chain is a valid MCMC chain. A fit replaces the proposal only
+    when its k-hat is below the proposal's (``khat``: the ridge fit's check), and no round
+    is tuned when the budget is already spent (the fit took it).
+
+    Returns
+    -------
+    res : SamplerResult
+        The last round's run (``extra`` the exact-model quantities).
+    imp : ImportanceResult or None
+        The walkers' fit's draws when PSIS accepted them (k-hat below its threshold, ESS
+        at least ``opts["ess_min"]``); ``imp.adapted`` is the run that placed it.
+    """
     import time
 
     import emcee
+
+    from bayescal.bayes.ridge import importance
 
     nd = len(rf.z_mode)
 
@@ -263,15 +321,38 @@ def ridge_mcmc(rf, exact, pnames, seed, opts, t0, expand_exact, p0=None):
 
     nw = opts.get("nwalkers") or max(64, 2 * nd + 2)
     nw += nw % 2
-    moves = [(emcee.moves.MHMove(LaplaceProposal(rf.z_mode, rf.cov_z, df=30.0, inflate=1.1)),
-              0.5), (emcee.moves.DEMove(), 0.3), (emcee.moves.StretchMove(), 0.2)]
-    res = run_until_converged(rf.log_prob, rf.z_mode, rf.cov_z, pnames, seed=seed, nwalkers=nw,
-                              max_steps=opts["max_steps"],
-                              max_seconds=max(1.0, opts["max_seconds"]
-                                              - (time.perf_counter() - t0)),
-                              rhat_max=opts["rhat_max"], ess_min=opts["ess_min"],
-                              progress=opts["progress"], max_kept=125, expand=expand, moves=moves,
-                              p0=p0)
+    prop = rf
+    spent = opts["max_seconds"] - (time.perf_counter() - t0) <= 0
+    rounds = ADAPT_ROUNDS if adapt and rng is not None and not spent else 0
+    for rnd in range(rounds + 1):
+        final = rnd == rounds
+        left = opts["max_seconds"] - (time.perf_counter() - t0)
+        moves = [(emcee.moves.MHMove(LaplaceProposal(prop.z_mode, prop.cov_z, df=30.0,
+                                                     inflate=1.1)), 0.5),
+                 (emcee.moves.DEMove(), 0.3), (emcee.moves.StretchMove(), 0.2)]
+        res = run_until_converged(
+            rf.log_prob, prop.z_mode, prop.cov_z, pnames, seed=seed + rnd, nwalkers=nw,
+            max_steps=opts["max_steps"] if final else min(2000, opts["max_steps"]),
+            # each tuning round a quarter of the budget left at the start: the last, half
+            max_seconds=max(1.0, left if final else left / (rounds + 2 - rnd)),
+            rhat_max=opts["rhat_max"], ess_min=opts["ess_min"], progress=opts["progress"],
+            max_kept=125 if final else 400, expand=expand, moves=moves, p0=p0,
+            thin_max=None if final else 5)
+        if final or res.converged:
+            break
+        fitted = walkers_fit(rf, res.phi)
+        if fitted is None:
+            p0 = res.phi[:, -1]
+            continue
+        with np.errstate(all="ignore"):
+            imp, _ = importance(fitted, n_importance, rng, df=30.0, ess_min=opts["ess_min"],
+                                n_max=10 * n_importance)
+        if imp.ok and imp.ess >= opts["ess_min"]:
+            imp.adapted = res
+            return res, imp
+        if np.isfinite(imp.khat) and imp.khat < khat:   # a better proposal than the last
+            prop, khat = fitted, float(imp.khat)
+        p0 = res.phi[:, -1]
     # the walkers' highest log density against the fit's at its mode (the same coordinates):
     # far above it, the Newton fit stopped short of the mode (seen on planar turns of many
     # sensors started from a biased seed), and its Laplace fit is no guide to the posterior
@@ -283,4 +364,4 @@ def ridge_mcmc(rf, exact, pnames, seed, opts, t0, expand_exact, p0=None):
         res.draws, res.log_prob = res.draws[:, ::k], res.log_prob[:, ::k]
         res.extra = expand(res.phi[:, ::k])[1]
     res.seconds = time.perf_counter() - t0
-    return res
+    return res, None

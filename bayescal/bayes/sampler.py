@@ -264,7 +264,7 @@ def unsettled_warnings(res, pnames, planar):
 def run_until_converged(log_prob, x_map, cov, names, seed=0, nwalkers=None, chunk=200,
                         max_steps=200_000, max_seconds=300.0, rhat_max=1.01, ess_min=400,
                         tau_factor=30.0, max_kept=125, progress=False, init_scale=0.5,
-                        expand=None, p0=None, moves=None):
+                        expand=None, p0=None, moves=None, thin_max=None):
     """Run emcee from a Laplace ball until converged or the budget is spent.
 
     Parameters
@@ -284,6 +284,10 @@ def run_until_converged(log_prob, x_map, cov, names, seed=0, nwalkers=None, chun
     rhat_max, ess_min, tau_factor : convergence criteria.
     max_kept : int
         At most this many thinned draws per walker are kept.
+    thin_max : int, optional
+        Thin by at most this many steps (default: by the autocorrelation time). Denser
+        draws estimate a covariance better (a proposal fitted to the walkers); R-hat and
+        ESS account for their autocorrelation either way.
     progress : bool or bayescal._status.Progress
         Report each convergence check (steps, tau, R-hat, ESS, seconds): True
         draws it on stderr through :class:`bayescal._status.Progress` (a
@@ -359,6 +363,8 @@ def run_until_converged(log_prob, x_map, cov, names, seed=0, nwalkers=None, chun
         tau_max = float(np.nanmax(tau)) if np.any(np.isfinite(tau)) else float(steps)
         burn = int(min(max(3 * tau_max, steps // 5), steps // 2))
         thin = max(1, int(np.ceil(tau_max)))
+        if thin_max is not None:
+            thin = min(thin, int(thin_max))
         kept = chain[burn::thin]
         if kept.shape[0] > max_kept:
             kept = kept[-max_kept:]

@@ -131,6 +131,8 @@ def method_text(cal):
     how = PATH_TEXT.get(d.get("posterior_path"))
     if how is None:
         return METHODS["bayes"]
+    if d.get("posterior_path") == "psis" and d.get("psis_proposal") == "walkers":
+        how = "a Student-t fitted to emcee's walkers, checked by PSIS"
     if d.get("posterior_path") == "psis" and d.get("psis_khat") is not None:
         how += f", k-hat {d['psis_khat']:.2f}"
     what = "the sensor" if len(cal.names) == 1 else "the whole array"

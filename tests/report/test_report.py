@@ -237,3 +237,18 @@ def test_report_one_sensor_fits_it(tmp_path, n):
     assert text.count("misalignment (deg)") == n - 1
     assert "Model checks" in text and "Held-out validation" in text
     assert [f"page {k}" in p for k, p in enumerate(pages, 1)] == [True] * len(pages)
+
+
+def test_method_line_names_a_proposal_placed_by_the_walkers():
+    """A posterior whose PSIS proposal was fitted to emcee's walkers says so, with its k-hat."""
+    from types import SimpleNamespace
+
+    from bayescal.report.pages import method_text
+
+    d = {"posterior_path": "psis", "psis_proposal": "walkers", "psis_khat": 0.53}
+    cal = SimpleNamespace(method="bayes", diagnostics=d, names=["a", "b"])
+    text = method_text(cal)
+    assert "fitted to emcee's walkers, checked by PSIS, k-hat 0.53" in text
+    assert "whole array" in text
+    d["psis_proposal"] = "ridge"
+    assert "Gaussian checked by PSIS" in method_text(cal)
