@@ -132,7 +132,7 @@ def method_text(cal):
     if how is None:
         return METHODS["bayes"]
     if d.get("posterior_path") == "psis" and d.get("psis_proposal") == "walkers":
-        how = "a Student-t fitted to emcee's walkers, checked by PSIS"
+        how = "a Student-t from emcee checked by PSIS"
     if d.get("posterior_path") == "psis" and d.get("psis_khat") is not None:
         how += f", k-hat {d['psis_khat']:.2f}"
     what = "the sensor" if len(cal.names) == 1 else "the whole array"
@@ -148,6 +148,10 @@ def summary_page(doc, cal, draws, date, recording, array, notes=(), table=None):
     if ft.get("sd") is not None:
         ft_text += f" ± {fmt(ft.get('sd'), '{:.2f}')} nT (sd)"
     stype = f", {array.sensor_type}" if array is not None else ""
+    chosen = d.get("sensor_type_chosen") or {}
+    kinds = sorted({str(v.get("sensor_type")) for v in chosen.values() if isinstance(v, dict)})
+    if any(isinstance(v, dict) and v.get("source") == "data" for v in chosen.values()):
+        stype = f", {' and '.join(kinds)} (from the data)"   # not the array file's default
     src = d.get("field_source")
     rows = [
         ["array", f"{cal.array} ({len(cal.names)} sensors{stype}: {', '.join(cal.names)})"],

@@ -248,7 +248,22 @@ def test_method_line_names_a_proposal_placed_by_the_walkers():
     d = {"posterior_path": "psis", "psis_proposal": "walkers", "psis_khat": 0.53}
     cal = SimpleNamespace(method="bayes", diagnostics=d, names=["a", "b"])
     text = method_text(cal)
-    assert "fitted to emcee's walkers, checked by PSIS, k-hat 0.53" in text
+    assert "a Student-t from emcee checked by PSIS, k-hat 0.53" in text
     assert "whole array" in text
     d["psis_proposal"] = "ridge"
     assert "Gaussian checked by PSIS" in method_text(cal)
+
+
+def test_summary_names_the_sensor_type_chosen_from_the_data(tmp_path, good, array):
+    """An array file without sensor_type: page 1 names the type the engine chose from the
+    data, not the array file's default."""
+    import copy
+
+    cal = copy.deepcopy(good.ls_cal)
+    cal.diagnostics = dict(cal.diagnostics or {}, sensor_type_chosen={
+        s: {"sensor_type": "mems", "source": "data"} for s in cal.names})
+    path = tmp_path / "report.pdf"
+    write_report(path, cal, None, good.recording, array)
+    first = _text(path)[1][0]
+    assert "mems (from the data)" in first
+    assert f"{array.sensor_type}:" not in first.split("reference")[0]
