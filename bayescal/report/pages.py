@@ -374,8 +374,9 @@ def residual_pages(doc, cal, recording, per_page=6):
 def _diag_table(p, cal):
     d = cal.diagnostics or {}
     keys = [("method", "method"), ("converged", "converged"),
-            ("posterior_path", "posterior path (psis: checked Gaussian; mcmc: exact emcee)"),
-            ("psis_khat", "PSIS k-hat of the Gaussian"), ("psis_khat_threshold", "k-hat threshold"),
+            ("posterior_path", "posterior path (psis: checked proposal; mcmc: exact emcee)"),
+            ("psis_proposal", "PSIS proposal (collapsed, ridge or emcee's walkers)"),
+            ("psis_khat", "PSIS k-hat of the proposal"), ("psis_khat_threshold", "k-hat threshold"),
             ("rhat_max", "R-hat max (sampled parameters)"),
             ("ess_bulk_min", "bulk ESS min"), ("ess_tail_min", "tail ESS min"),
             ("draws", "draws"), ("seconds", "seconds")]
@@ -384,11 +385,23 @@ def _diag_table(p, cal):
             for k, lab in keys if k in d]
     bc = d.get("bias_check")
     if bc:
-        rows.append(["bias check (replicate of the data)",
+        rows.append(["bias check (a replicate)",
                      (f"|z| {bc['z_max']:.1f} vs {bc['critical_z']:.1f}: "
                       + (f"corrected ({bc['worst']})" if bc.get("corrected") else "no bias"))
-                     if bc.get("checked") else f"not made: {bc.get('reason', '')}"])
-    p.table(["from calibration.json", "value"], rows, [0.4, 0.3], size=7.5)
+                     if bc.get("checked") else f"not made: {_short(bc.get('reason', ''))}"])
+    p.table(["from calibration.json", "value"], rows, [0.4, 0.45], size=7.5)
+
+
+def _short(reason, most=60):
+    """A reason cut to its first clause (before ": " or " (") when longer than ``most``.
+
+    The table's cell does not wrap; the whole reason stays in calibration.json.
+    """
+    reason = str(reason)
+    if len(reason) <= most:
+        return reason
+    cut = min((i for i in (reason.find(": "), reason.find(" (")) if i > 0), default=most)
+    return reason[:min(cut, most)].rstrip() + " ..."
 
 
 def _table_rows(table, names, full=False):

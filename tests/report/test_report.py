@@ -267,3 +267,14 @@ def test_summary_names_the_sensor_type_chosen_from_the_data(tmp_path, good, arra
     first = _text(path)[1][0]
     assert "mems (from the data)" in first
     assert f"{array.sensor_type}:" not in first.split("reference")[0]
+
+
+def test_long_bias_check_reason_is_cut_to_its_first_clause():
+    """The convergence table's cell does not wrap: a long reason keeps its first clause."""
+    from bayescal.pipeline import NO_BIAS_CHECK
+    from bayescal.report.pages import _short
+
+    assert len(NO_BIAS_CHECK) > 60
+    cut = _short(NO_BIAS_CHECK)
+    assert cut == "the field directions' density is conditional ..."
+    assert _short("the attitudes cover the sphere") == "the attitudes cover the sphere"
