@@ -20,6 +20,7 @@ __all__ = [
     "ESS_MIN",
     "RHAT_MAX",
     "convergence_table",
+    "first_clause",
     "flagged",
     "reference_directions",
     "report_date",
@@ -213,3 +214,15 @@ def convergence_table(posterior, names):
                   "ess_bulk": _reduce(eb[q], names, np.nanmin),
                   "ess_tail": _reduce(et[q], names, np.nanmin)}
     return out
+
+
+def first_clause(reason, most=60):
+    """A reason cut to its first clause (before ": " or " (") when longer than ``most``.
+
+    The table's cell does not wrap; the whole reason stays in calibration.json.
+    """
+    reason = str(reason)
+    if len(reason) <= most:
+        return reason
+    cut = min((i for i in (reason.find(": "), reason.find(" (")) if i > 0), default=most)
+    return reason[:min(cut, most)].rstrip() + " ..."

@@ -14,6 +14,7 @@ from bayescal.report.data import (
     ESS_MIN,
     RHAT_MAX,
     convergence_table,
+    first_clause,
     flagged,
     reference_directions,
     residual_series,
@@ -388,20 +389,9 @@ def _diag_table(p, cal):
         rows.append(["bias check (a replicate)",
                      (f"|z| {bc['z_max']:.1f} vs {bc['critical_z']:.1f}: "
                       + (f"corrected ({bc['worst']})" if bc.get("corrected") else "no bias"))
-                     if bc.get("checked") else f"not made: {_short(bc.get('reason', ''))}"])
+                     if bc.get("checked") else f"not made: {first_clause(bc.get('reason', ''))}"])
     p.table(["from calibration.json", "value"], rows, [0.4, 0.45], size=7.5)
 
-
-def _short(reason, most=60):
-    """A reason cut to its first clause (before ": " or " (") when longer than ``most``.
-
-    The table's cell does not wrap; the whole reason stays in calibration.json.
-    """
-    reason = str(reason)
-    if len(reason) <= most:
-        return reason
-    cut = min((i for i in (reason.find(": "), reason.find(" (")) if i > 0), default=most)
-    return reason[:min(cut, most)].rstrip() + " ..."
 
 
 def _table_rows(table, names, full=False):

@@ -262,8 +262,13 @@ def test_summary_names_the_sensor_type_chosen_from_the_data(tmp_path, good, arra
     cal = copy.deepcopy(good.ls_cal)
     cal.diagnostics = dict(cal.diagnostics or {}, sensor_type_chosen={
         s: {"sensor_type": "mems", "source": "data"} for s in cal.names})
-    path = tmp_path / "report.pdf"
-    write_report(path, cal, None, good.recording, array)
+    from bayescal.io.draws import draws_from_point
+    from bayescal.report.layout import PdfDoc
+    from bayescal.report.pages import summary_page
+
+    path = tmp_path / "page1.pdf"   # page 1 alone (the whole report takes ~20 s)
+    with PdfDoc(str(path), "t", "s") as doc:
+        summary_page(doc, cal, draws_from_point(cal), None, good.recording, array)
     first = _text(path)[1][0]
     assert "mems (from the data)" in first
     assert f"{array.sensor_type}:" not in first.split("reference")[0]
@@ -272,9 +277,9 @@ def test_summary_names_the_sensor_type_chosen_from_the_data(tmp_path, good, arra
 def test_long_bias_check_reason_is_cut_to_its_first_clause():
     """The convergence table's cell does not wrap: a long reason keeps its first clause."""
     from bayescal.pipeline import NO_BIAS_CHECK
-    from bayescal.report.pages import _short
+    from bayescal.report.data import first_clause
 
     assert len(NO_BIAS_CHECK) > 60
-    cut = _short(NO_BIAS_CHECK)
+    cut = first_clause(NO_BIAS_CHECK)
     assert cut == "the field directions' density is conditional ..."
-    assert _short("the attitudes cover the sphere") == "the attitudes cover the sphere"
+    assert first_clause("the attitudes cover the sphere") == "the attitudes cover the sphere"
