@@ -269,9 +269,11 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
             if path != "mcmc" and imp.ok and imp.ess >= opts["ess_min"]:
                 use_collapsed = True
         exact = model if rf is None else rf.ridge.exact   # (recentred: the same density)
+    def expand(th):
+        return _expand_exact(exact, th)
+
     if use_collapsed:
-        return imp.sampler_result(lambda th: _expand_exact(exact, th), pnames, rng, t0), imp, \
-            "psis"
+        return imp.sampler_result(expand, pnames, rng, t0), imp, "psis"
     if rf is not None:
         # the walkers start from the weighted draws (dispersed as the posterior, not a ball)
         nw = opts.get("nwalkers") or max(64, 2 * exact.ndim + 2)
@@ -285,7 +287,7 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
             return res, imp, "mcmc"
         # PSIS accepted a Student-t fitted to the walkers (bayescal.bayes.ridgepath)
         imp_w.collapsed = imp.collapsed
-        out = imp_w.sampler_result(lambda th: _expand_exact(exact, th), pnames, rng, t0)
+        out = imp_w.sampler_result(expand, pnames, rng, t0)
         out.steps = res.steps
         return out, imp_w, "psis"
     nd = exact.ndim
@@ -327,7 +329,7 @@ def _full_posterior(exact, mm, phi_map, cov, pnames, seed, rng, path, n_importan
         p0 = None
     budget = dict(rhat_max=opts["rhat_max"], ess_min=opts["ess_min"],
                   progress=opts["progress"], max_kept=125,
-                  expand=lambda th: _expand_exact(exact, th))
+                  expand=expand)
     res = None
     for rnd in range(4):
         # rounds 0-2 tune the independence proposal to the walkers (burn-in: their
